@@ -1,0 +1,3 @@
+from rrt_ray.buffer.uniform import UniformReplay
+
+__all__ = ["UniformReplay"]

@@ -1,0 +1,264 @@
+"""Typed, strict run configuration.
+
+Every section is a pydantic model that rejects unknown keys and casts values to their
+declared type (so `--set learner.lr=3e-4` and YAML's `1e-5`-as-string both become floats).
+Validation never rewrites a value: what is saved beside a result is what ran.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Arm = Literal["rrt", "fixed_buffer", "dqn"]
+
+
+class ConfigError(ValueError):
+    """A bad config value: the message is one line naming the field, the value and what is allowed."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class RunConfig(_Section):
+    name: str = "run"
+    """name of the run; results go to `<out_dir>/<name>`"""
+    seed: int = 0
+    """root seed; every actor, pool and learner seed is spawned from it"""
+    out_dir: str = "results"
+    """folder that receives one sub-folder per run"""
+    arms: list[Arm] = Field(default_factory=lambda: ["rrt", "fixed_buffer", "dqn"], min_length=1)
+    """which arms to run: rrt (the tree), fixed_buffer (random-policy pool), dqn (online epsilon-greedy)"""
+    mode: Literal["paper", "online"] = "paper"
+    """rrt arm: `paper` = frozen guide, fixed forest, fresh learner; `online` = the learner guides the forest as it learns"""
+    progress: Optional[bool] = None
+    """progress bars; None = only on an interactive terminal outside CI"""
+
+
+class EnvConfig(_Section):
+    id: str = "CartPole-v1"
+    """Gymnasium id of a registered restorable env (see rrt_ray.envs.registry)"""
+    max_episode_steps: Optional[int] = Field(default=None, ge=1)
+    """time limit for training; None = Gymnasium's own (CartPole 500, Acrobot 500, MountainCar 200)"""
+    reward_shaping: Literal["none", "public_code"] = "none"
+    """training reward; `public_code` = the paper's code shaping (not potential-based). Evaluation always uses standard rewards"""
+    state_low: Optional[list[float]] = None
+    """lower bounds of the hidden state for random targets; None = the adapter's (the public code's) bounds"""
+    state_high: Optional[list[float]] = None
+    """upper bounds of the hidden state for random targets"""
+
+
+class NetworkConfig(_Section):
+    hidden: list[int] = Field(default_factory=lambda: [256, 256], min_length=1)
+    """hidden layer sizes of the Q-network MLP (paper: [256, 256])"""
+    activation: Literal["relu", "tanh"] = "relu"
+
+    @model_validator(mode="after")
+    def _positive(self):
+        if any(h < 1 for h in self.hidden):
+            raise ValueError(f"network.hidden={self.hidden!r}: every layer size must be >= 1")
+        return self
+
+
+class LearnerConfig(_Section):
+    lr: float = Field(default=1e-3, gt=0)
+    """Adam learning rate"""
+    gamma: float = Field(default=0.999, ge=0, le=1)
+    batch_size: int = Field(default=1000, ge=1)
+    """minibatch size, sampled uniformly with replacement from the buffer"""
+    updates: int = Field(default=1000, ge=1)
+    """gradient updates per arm (the same for every arm)"""
+    target_update_every: int = Field(default=10, ge=1)
+    """copy the online network into the target network every T updates"""
+    loss: Literal["mse", "huber"] = "mse"
+    double_q: bool = False
+    grad_clip: Optional[float] = Field(default=None, gt=0)
+    eval_every: int = Field(default=100, ge=1)
+    """evaluate the greedy policy every this many updates"""
+
+
+class GuideConfig(_Section):
+    pool_size: int = Field(default=5000, ge=1)
+    """random-walk transitions the guide DQN is trained on (counted in the rrt arm's env steps)"""
+    updates: Optional[int] = Field(default=None, ge=1)
+    """guide training updates; None = learner.updates"""
+
+
+class TreeConfig(_Section):
+    n_samples: int = Field(default=1000, ge=1)
+    """N: exactly this many transitions in the forest"""
+    rollout_k: int = Field(default=5, ge=1)
+    """K: steps per rollout from the nearest node"""
+    temperature: float = Field(default=1.0, gt=0)
+    """tau in softmax(Q / tau), used for both the feature and the rollout's action sampling"""
+    metric: Literal["cosine_softmax_q", "euclidean_q", "euclidean_state"] = "cosine_softmax_q"
+    target: Literal["uniform_state", "simplex"] = "uniform_state"
+    """random target: a uniform hidden state inside the bounds (paper) or a uniform point of the softmax simplex"""
+    n_roots: int = Field(default=1, ge=1)
+    """root states per forest, from env.reset with spawned seeds"""
+    rollout_batch: int = Field(default=1, ge=1)
+    """B rollouts advanced in lockstep to batch their Q forwards; 1 = Algorithm 1 exactly"""
+    target_batch: int = Field(default=1024, ge=1)
+    """random targets drawn and embedded per batch (one batched Q forward)"""
+
+    @model_validator(mode="after")
+    def _target_fits_metric(self):
+        if self.target == "simplex" and self.metric != "cosine_softmax_q":
+            raise ValueError(
+                f"tree.target='simplex' needs tree.metric='cosine_softmax_q' (got {self.metric!r})"
+            )
+        return self
+
+
+class BaselineConfig(_Section):
+    fixed_buffer_size: Optional[int] = Field(default=None, ge=1)
+    """fixed_buffer arm pool size; None = tree.n_samples (same sample budget as the tree)"""
+    dqn_env_steps: Optional[int] = Field(default=None, ge=1)
+    """dqn arm env steps; None = tree.n_samples"""
+    dqn_buffer_capacity: int = Field(default=50_000, ge=1)
+    dqn_learning_starts: int = Field(default=0, ge=0)
+    """env steps before the first update (updates are spread evenly over the rest)"""
+    epsilon_start: float = Field(default=1.0, ge=0, le=1)
+    epsilon_end: float = Field(default=0.05, ge=0, le=1)
+    epsilon_fraction: float = Field(default=0.5, gt=0, le=1)
+    """share of the dqn arm's env steps over which epsilon decays linearly"""
+
+
+class EvalConfig(_Section):
+    episodes: int = Field(default=100, ge=1)
+    """greedy episodes per evaluation, each from its own fixed seed"""
+    seed_base: int = Field(default=1_000_000, ge=0)
+    """evaluation seeds are seed_base .. seed_base+episodes-1; training seeds stay below it"""
+    paper_style_seed: int = 42
+    """the paper's single fixed start for the separately-labelled paper_style figure"""
+
+
+class ExplorerConfig(_Section):
+    num_actors: int = Field(default=0, ge=0)
+    """0 = run inline in the driver without Ray; >0 = that many Ray explorer actors"""
+    cpus_per_actor: float = Field(default=1.0, gt=0)
+    sync_every: int = Field(default=100, ge=1)
+    """learner publishes weights every S updates (online mode)"""
+    grow_chunk: int = Field(default=250, ge=1)
+    """transitions per grow() call (the unit that crosses to the learner)"""
+    warmup_steps: int = Field(default=0, ge=0)
+    """online mode: random-walk steps before the tree starts (counted)"""
+    updates_per_sample: float = Field(default=1.0, gt=0)
+    """online mode: gradient updates per collected transition"""
+    max_restarts: int = Field(default=3, ge=0)
+
+
+class Config(_Section):
+    run: RunConfig = RunConfig()
+    env: EnvConfig = EnvConfig()
+    network: NetworkConfig = NetworkConfig()
+    learner: LearnerConfig = LearnerConfig()
+    guide: GuideConfig = GuideConfig()
+    tree: TreeConfig = TreeConfig()
+    baselines: BaselineConfig = BaselineConfig()
+    eval: EvalConfig = EvalConfig()
+    explorer: ExplorerConfig = ExplorerConfig()
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def _format_error(err: ValidationError) -> str:
+    e = err.errors()[0]
+    field = ".".join(str(p) for p in e["loc"]) or "config"
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        parent = e["loc"][:-1]
+        allowed = _allowed_keys(parent)
+        return f"{field}: unknown key (allowed: {', '.join(allowed)})"
+    if "value" in e.get("ctx", {}) or e["type"] == "value_error":
+        return f"{field}: {msg.removeprefix('Value error, ')}"
+    return f"{field}={e.get('input')!r}: {msg}"
+
+
+def _allowed_keys(loc: tuple) -> list[str]:
+    model: type[BaseModel] = Config
+    for part in loc:
+        ann = model.model_fields[str(part)].annotation
+        model = ann  # sections are plain model annotations
+    return sorted(model.model_fields)
+
+
+def _set_dotted(tree: dict, dotted: str, value: Any) -> None:
+    keys = dotted.split(".")
+    node = tree
+    for k in keys[:-1]:
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{dotted}: {k!r} is not a section")
+    node[keys[-1]] = value
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected key=value, e.g. learner.lr=3e-4")
+    key, raw = item.split("=", 1)
+    # YAML parsing turns "[1, 2]" into lists and "null" into None; pydantic then casts scalars.
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else raw
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> Config:
+    data = copy.deepcopy(data or {})
+    for key, value in (overrides or {}).items():
+        _set_dotted(data, key, value)
+    try:
+        cfg = Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(err)) from None
+    _check_cross_fields(cfg)
+    return cfg
+
+
+def _check_cross_fields(cfg: Config) -> None:
+    from rrt_ray.envs import registry  # late: envs import gymnasium
+
+    spec = registry.get_spec(cfg.env.id)  # raises ConfigError for unknown ids
+    dim = spec.state_dim
+    for name in ("state_low", "state_high"):
+        bounds = getattr(cfg.env, name)
+        if bounds is not None and len(bounds) != dim:
+            raise ConfigError(
+                f"env.{name}={bounds!r}: needs {dim} values for {cfg.env.id} (its hidden state has {dim} dimensions)"
+            )
+    if (cfg.env.state_low is None) != (cfg.env.state_high is None):
+        raise ConfigError("env.state_low/env.state_high: give both or neither")
+    if cfg.env.state_low is not None and any(
+        lo >= hi for lo, hi in zip(cfg.env.state_low, cfg.env.state_high)
+    ):
+        raise ConfigError(f"env.state_low={cfg.env.state_low!r}: every bound must be below env.state_high")
+    if cfg.baselines.epsilon_end > cfg.baselines.epsilon_start:
+        raise ConfigError(
+            f"baselines.epsilon_end={cfg.baselines.epsilon_end}: must be <= baselines.epsilon_start={cfg.baselines.epsilon_start}"
+        )
+
+
+def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Config:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config: file {str(path)!r} not found")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"config: {path} is not valid YAML ({str(err).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: {path} must hold a mapping of sections, got {type(data).__name__}")
+    if isinstance(overrides, list):
+        overrides = dict(parse_override(o) for o in overrides)
+    return build_config(data, overrides)

@@ -1,0 +1,184 @@
+"""Algorithm 1 (paper §2.4): grow an RRT forest guided by a Q-network.
+
+    while fewer than N transitions:
+        target  <- a random state (or a point on the softmax simplex), embedded
+        nearest <- argmax over valid nodes of similarity(feature(node), target)
+        for K steps: take an untried action ~ softmax(Q/tau), add the child, stop at the episode's end
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rrt_ray.envs import make_env
+from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.tree import Forest, guidance
+from rrt_ray.types import Transitions
+
+
+class Explorer:
+    def __init__(self, *, env_cfg, tree_cfg, seed, weights: Weights, version: int = 0,
+                 activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
+        self.env = make_env(env_cfg)
+        self.cfg = tree_cfg
+        self.rng = np.random.default_rng(seed)
+        self.reset_seed_limit = reset_seed_limit  # evaluation seeds start here; training resets stay below
+        self.goal_on_termination = goal_on_termination
+        self.activation = activation
+        self.low, self.high = self.env.state_low, self.env.state_high
+        self._low, self._span = self.low.tolist(), (self.high - self.low).tolist()
+        self.forest = Forest(state_dim=self.env.state_dim, obs_dim=self.env.obs_dim,
+                             n_actions=self.env.n_actions, metric=tree_cfg.metric,
+                             capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1))
+        self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
+        self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
+        self.env_steps = 0
+        self.extra_roots = 0
+        self.reembeds = 0
+        self.reset_seeds: list[int] = []
+        self.set_weights(version, weights)
+        for _ in range(tree_cfg.n_roots):
+            self._add_root()
+
+    # -- weights -------------------------------------------------------------------------------
+    def set_weights(self, version: int, weights: Weights) -> None:
+        """Adopt new Q weights and re-embed the whole forest in one batched forward pass."""
+        self.version = int(version)
+        self.q = NumpyQ(weights, self.activation)
+        self._targets = self._targets[:0]
+        if self.forest.n_nodes:
+            q = self.q(self.forest.obs[: self.forest.n_nodes])
+            probs = guidance.softmax(q, self.cfg.temperature)
+            self.forest.reembed(probs, self._features(q, probs, self.forest.state[: self.forest.n_nodes]))
+            self.reembeds += 1
+
+    def _features(self, q, probs, states):
+        return guidance.features(self.cfg.metric, q, probs, states, self.low, self.high)
+
+    def _embed(self, obs: np.ndarray, state: np.ndarray):
+        q = self.q(obs[None])
+        probs = guidance.softmax(q, self.cfg.temperature)
+        return probs[0], self._features(q, probs, state[None])[0]
+
+    # -- targets and roots -----------------------------------------------------------------------
+    def _refill_targets(self) -> None:
+        n = self.cfg.target_batch
+        if self.cfg.target == "simplex":
+            p = self.rng.dirichlet(np.ones(self.env.n_actions), size=n)
+            self._targets = guidance.features("cosine_softmax_q", None, p, None)
+            return
+        states = self.env.sample_states(n, self.rng)
+        if self.cfg.metric == "euclidean_state":
+            self._targets = self._features(None, None, states)
+            return
+        q = self.q(self.env.observe_many(states))
+        self._targets = self._features(q, guidance.softmax(q, self.cfg.temperature), states)
+
+    def _next_target(self) -> np.ndarray:
+        if not len(self._targets):
+            self._refill_targets()
+        t, self._targets = self._targets[0], self._targets[1:]
+        return t
+
+    def _add_root(self) -> int:
+        seed = int(self.rng.integers(0, self.reset_seed_limit))
+        self.reset_seeds.append(seed)
+        state, obs = self.env.reset(seed)
+        probs, feat = self._embed(obs, state)
+        return self.forest.add_root(state, obs, probs, feat, self.version)
+
+    # -- Algorithm 1 ---------------------------------------------------------------------------
+    def _start_rollout(self) -> list[int]:
+        node = self.forest.nearest(self._next_target())
+        if node < 0:  # every node exhausted: the forest needs a fresh root
+            self.extra_roots += 1
+            node = self._add_root()
+        return [node, self.cfg.rollout_k]
+
+    def _pick_action(self, node: int) -> int:
+        # sample an untried action from softmax(Q/tau), renormalised over the untried ones
+        probs = self.forest.probs[node].tolist()
+        tried = self.forest.tried[node].tolist()
+        total = sum(p for p, t in zip(probs, tried) if not t)
+        u = self.rng.random() * total
+        last = 0
+        for a, (p, t) in enumerate(zip(probs, tried)):
+            if t:
+                continue
+            last = a
+            u -= p
+            if u < 0.0:
+                return a
+        return last  # rounding: the last untried action
+
+    def grow(self, n: int) -> Transitions:
+        """Add exactly n transitions to the forest and return them.
+
+        With tree.rollout_batch = 1 this is Algorithm 1 step for step. With B > 1, B rollouts
+        from B distinct nearest nodes advance in lockstep so their children share one batched
+        Q forward; each target's nearest search then misses the other B-1 rollouts' newest nodes.
+        """
+        forest, env, B = self.forest, self.env, self.cfg.rollout_batch
+        first = forest.n_nodes
+        made = 0
+        active = self._active
+        while made < n:
+            while len(active) < B:
+                if active:  # distinct start nodes: hide the ones already being expanded
+                    hidden = [r[0] for r in active]
+                    saved = forest.key[hidden].copy()
+                    forest.key[hidden] = 0.0
+                    forest.key[hidden, -1] = -guidance.INVALID_BIAS
+                    active.append(self._start_rollout())
+                    forest.key[hidden] = saved
+                else:
+                    active.append(self._start_rollout())
+            stepping = active[: n - made]
+            results = []
+            for rollout in stepping:
+                node = rollout[0]
+                action = self._pick_action(node)
+                results.append((node, action, env.step_from(forest.state[node], int(forest.elapsed[node]), action)))
+            if len(results) == 1:  # Algorithm 1's own path: scalar maths beats numpy on 3 numbers
+                res = results[0][2]
+                p, f = guidance.embed_row(self.q(res.obs[None])[0].tolist(), res.state.tolist(),
+                                          self.cfg.metric, self.cfg.temperature, self._low, self._span)
+                probs, feats = (p,), (f,)
+            else:
+                obs = np.stack([r[2].obs for r in results])
+                states = np.stack([r[2].state for r in results])
+                q = self.q(obs)
+                probs = guidance.softmax(q, self.cfg.temperature)
+                feats = self._features(q, probs, states)
+            for j, (rollout, (node, action, res)) in enumerate(zip(stepping, results)):
+                rollout[0] = forest.add_child(node, action, res.state, res.obs, res.reward, res.terminated,
+                                              res.truncated, probs[j], feats[j], self.version)
+                rollout[1] -= 1
+                if res.terminated or res.truncated:
+                    rollout[1] = 0
+            made += len(stepping)
+            active[:] = [r for r in active if r[1] > 0]  # unfinished rollouts resume on the next grow()
+        self.env_steps += n
+        return forest.transitions(first)
+
+    def stats(self) -> dict[str, float]:
+        s = self.forest.stats(self.goal_on_termination)
+        s["tree/extra_roots"] = float(self.extra_roots)
+        s["tree/reembeds"] = float(self.reembeds)
+        s["tree/bytes_per_node"] = self.forest.nbytes() / max(self.forest.n_nodes, 1)
+        return s
+
+    # -- checkpointing ---------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"forest": self.forest.state_dict(), "rng": self.rng.bit_generator.state,
+                "active": [list(r) for r in self._active], "targets": self._targets.copy(), "env_steps": self.env_steps,
+                "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds)}
+
+    def set_state(self, state: dict) -> None:
+        self.forest.load_state_dict(state["forest"])
+        self.rng.bit_generator.state = state["rng"]
+        self._active = [list(r) for r in state["active"]]
+        self._targets = state["targets"]
+        self.env_steps = state["env_steps"]
+        self.extra_roots = state["extra_roots"]
+        self.reset_seeds = list(state["reset_seeds"])

@@ -1,0 +1,67 @@
+"""Collection backends: the same `grow / set_weights / stats` over inline workers or Ray actors.
+
+Only this module knows whether collection is inline (`explorer.num_actors: 0`) or distributed.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from rrt_ray.explorer import EpsilonGreedyCollector, Explorer, RandomWalkCollector
+from rrt_ray.types import Transitions
+
+
+def worker_factory(kind: str, cfg, seed: np.random.SeedSequence, weights=None, version: int = 0,
+                   goal_on_termination: bool = True) -> Callable[[], object]:
+    """A picklable-enough recipe for one collector of `kind` (rrt | random | epsilon_greedy)."""
+    common = dict(env_cfg=cfg.env, seed=seed, reset_seed_limit=cfg.eval.seed_base, activation=cfg.network.activation)
+    if kind == "rrt":
+        return lambda: Explorer(tree_cfg=cfg.tree, weights=weights, version=version,
+                                goal_on_termination=goal_on_termination, **common)
+    if kind == "random":
+        return lambda: RandomWalkCollector(**common)
+    if kind == "epsilon_greedy":
+        return lambda: EpsilonGreedyCollector(weights=weights, version=version,
+                                              epsilon=cfg.baselines.epsilon_start, **common)
+    raise ValueError(f"unknown collector kind {kind!r}")
+
+
+def split(n: int, parts: int) -> list[int]:
+    """n as `parts` near-equal shares that sum to n exactly."""
+    base, extra = divmod(n, parts)
+    return [base + (i < extra) for i in range(parts)]
+
+
+class InlinePool:
+    """Collectors living in this process: easy to debug, deterministic, the 2-core default."""
+
+    def __init__(self, factories: list[Callable[[], object]]):
+        self.workers = [make() for make in factories]
+
+    def grow(self, n: int) -> Transitions:
+        parts = [w.grow(k) for w, k in zip(self.workers, split(n, len(self.workers))) if k]
+        return Transitions.concatenate(parts)
+
+    def set_weights(self, version: int, weights) -> None:
+        for w in self.workers:
+            w.set_weights(version, weights)
+
+    def call(self, method: str, *args):
+        return [getattr(w, method)(*args) for w in self.workers]
+
+    def stats(self) -> list[dict]:
+        return [w.stats() for w in self.workers]
+
+    def close(self) -> None:
+        pass
+
+
+def make_pool(kind: str, cfg, seeds: list[np.random.SeedSequence], **kw):
+    factories = [worker_factory(kind, cfg, s, **kw) for s in seeds]
+    if cfg.explorer.num_actors == 0:
+        return InlinePool(factories)
+    from rrt_ray.harness.distributed import RayPool  # Ray only when asked for
+
+    return RayPool(kind, cfg, seeds, **kw)

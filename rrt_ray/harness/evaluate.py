@@ -1,0 +1,66 @@
+"""The one evaluator every arm is scored by.
+
+Greedy policy, E episodes from fixed seeds (disjoint from every training seed), Gymnasium's
+standard rewards and time limits even when training used shaping; mean ± std of the returns.
+The `paper_style` figure (one greedy episode from the paper's fixed start, under the training
+reward and limit) is reported separately so it can be set beside the paper's tables.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rrt_ray.config import EnvConfig
+from rrt_ray.envs import make_env
+from rrt_ray.learner.network import NumpyQ, Weights
+
+
+def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
+    """Run one greedy episode per seed, all in lockstep so the Q forward is batched."""
+    n = len(seeds)
+    starts = [env.reset(s) for s in seeds]
+    states = [s for s, _ in starts]
+    obs = np.stack([o for _, o in starts])
+    elapsed = np.zeros(n, np.int64)
+    returns = np.zeros(n, np.float64)
+    live = list(range(n))
+    steps = 0
+    while live:
+        actions = q(obs[live]).argmax(axis=1)
+        still = []
+        for i, a in zip(live, actions.tolist()):
+            res = env.step_from(states[i], int(elapsed[i]), a)
+            states[i], obs[i] = res.state, res.obs
+            elapsed[i] += 1
+            returns[i] += res.reward
+            steps += 1
+            if not (res.terminated or res.truncated):
+                still.append(i)
+        live = still
+    return returns, steps
+
+
+class Evaluator:
+    def __init__(self, *, env_cfg: EnvConfig, eval_cfg, activation: str = "relu"):
+        # scoring env: the same Gymnasium id with standard rewards and Gymnasium's own time limit
+        self.env = make_env(EnvConfig(id=env_cfg.id))
+        # paper_style: the training env as configured (shaping / step cap included)
+        self.train_env = make_env(env_cfg)
+        self.seeds = [eval_cfg.seed_base + i for i in range(eval_cfg.episodes)]
+        self.paper_seed = eval_cfg.paper_style_seed
+        self.activation = activation
+        self.env_steps = 0  # evaluation steps: reported, never counted as training samples
+
+    def __call__(self, weights: Weights) -> dict[str, float]:
+        q = NumpyQ(weights, self.activation)
+        returns, steps = greedy_returns(self.env, q, self.seeds)
+        paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])
+        self.env_steps += steps + paper_steps
+        return {
+            "eval/return_mean": float(returns.mean()),
+            "eval/return_std": float(returns.std()),
+            "eval/return_min": float(returns.min()),
+            "eval/return_max": float(returns.max()),
+            "eval/episodes": float(len(returns)),
+            "eval/paper_style_return": float(paper[0]),
+        }

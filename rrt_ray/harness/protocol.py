@@ -1,0 +1,227 @@
+"""The paper's protocol (and its two baselines) in one process.
+
+rrt (paper mode):  (a) guide  = DQN trained on a random-walk pool
+                   (b) forest = N transitions grown with the frozen guide's softmax-Q
+                   (c) fresh  = a new DQN trained on the forest only
+fixed_buffer:      a new DQN trained on a fixed pool of random-policy transitions
+dqn:               online epsilon-greedy DQN with a circular buffer
+Every arm shares the learner, network (same initial weights), batch size and number of updates,
+is scored by the one evaluator, and counts every env step of every phase.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from rrt_ray.buffer import UniformReplay
+from rrt_ray.envs import get_spec, make_env
+from rrt_ray.harness.collect import make_pool
+from rrt_ray.harness.evaluate import Evaluator
+from rrt_ray.harness.results import Recorder, updates_to_solve
+from rrt_ray.learner import DQNLearner
+from rrt_ray.types import Transitions
+
+
+@dataclass
+class Seeds:
+    """Every random stream of a run, spawned from the one root seed."""
+
+    learner_init: int
+    minibatch: np.random.SeedSequence
+    guide_pool: np.random.SeedSequence
+    tree: np.random.SeedSequence
+    fixed_pool: np.random.SeedSequence
+    dqn: np.random.SeedSequence
+
+    @classmethod
+    def from_root(cls, seed: int) -> "Seeds":
+        init, minibatch, guide, tree, fixed, dqn = np.random.SeedSequence(seed).spawn(6)
+        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn)
+
+    def workers(self, stream: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
+        return stream.spawn(n)
+
+
+@dataclass
+class ArmResult:
+    rows: list[dict] = field(default_factory=list)
+    env_steps_by_phase: dict[str, int] = field(default_factory=dict)
+    updates: int = 0
+    wall_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+class Context:
+    """What every arm needs: config, env facts, seeds, evaluator, recorder, progress bars."""
+
+    def __init__(self, cfg, recorder: Recorder | None, progress: bool):
+        torch.set_num_threads(1)  # explorers, learner and Ray workers share the cores
+        self.cfg = cfg
+        self.spec = get_spec(cfg.env.id)
+        probe = make_env(cfg.env)
+        self.obs_dim, self.n_actions = probe.obs_dim, probe.n_actions
+        self.seeds = Seeds.from_root(cfg.run.seed)
+        self.evaluator = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
+        self.recorder = recorder
+        self.progress = progress
+        self.n_workers = max(cfg.explorer.num_actors, 1)
+
+    def new_learner(self) -> DQNLearner:
+        return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
+                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init)
+
+    def bar(self, total: int, desc: str):
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
+
+    def evaluate(self, arm: str, phase: str, learner: DQNLearner, env_steps: int, t0: float,
+                 metrics: dict | None = None) -> dict:
+        row = {"arm": arm, "phase": phase, "updates": learner.updates, "env_steps": env_steps,
+               "wall_s": round(time.perf_counter() - t0, 3)}
+        row.update(self.evaluator(learner.get_weights()[1]))
+        row.update(metrics or {})
+        if self.recorder is not None:
+            self.recorder.log(row)
+        return row
+
+
+def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[Transitions, list[dict]]:
+    """Grow n transitions with `kind` collectors (inline or Ray actors), with a progress bar."""
+    pool = make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), **kw)
+    chunk = ctx.cfg.explorer.grow_chunk
+    parts = []
+    with ctx.bar(n, desc) as bar:
+        done = 0
+        while done < n:
+            k = min(chunk, n - done)
+            parts.append(pool.grow(k))
+            done += k
+            bar.update(k)
+    stats = pool.stats()
+    pool.close()
+    return Transitions.concatenate(parts), stats
+
+
+def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data: Transitions,
+                  updates: int, env_steps: int) -> list[dict]:
+    """`updates` minibatch updates on a fixed pool, evaluated every learner.eval_every updates."""
+    cfg = ctx.cfg.learner
+    buffer = UniformReplay(len(data), ctx.obs_dim)
+    buffer.add(data)
+    rng = np.random.default_rng(ctx.seeds.minibatch)
+    t0 = time.perf_counter()
+    rows = [ctx.evaluate(arm, phase, learner, env_steps, t0)]
+    with ctx.bar(updates, f"{arm}:{phase} updates") as bar:
+        for u in range(1, updates + 1):
+            metrics = learner.update(buffer.sample(cfg.batch_size, rng))
+            bar.update(1)
+            if u % cfg.eval_every == 0 or u == updates:
+                rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
+    return rows
+
+
+# -- the three arms ------------------------------------------------------------------------------
+def run_rrt_paper(ctx: Context) -> ArmResult:
+    cfg = ctx.cfg
+    t0 = time.perf_counter()
+    # (a) the guide: a DQN trained on a random-walk pool
+    pool, _ = collect(ctx, "random", ctx.seeds.guide_pool, cfg.guide.pool_size, "rrt:guide pool")
+    guide = ctx.new_learner()
+    guide_rows = train_offline(ctx, "rrt", "guide", guide, pool, cfg.guide.updates or cfg.learner.updates,
+                               env_steps=len(pool))
+    # (b) the forest, grown with the frozen guide
+    version, weights = guide.get_weights()
+    forest, tree_stats = collect(ctx, "rrt", ctx.seeds.tree, cfg.tree.n_samples, "rrt:forest",
+                                 weights=weights, version=version,
+                                 goal_on_termination=ctx.spec.goal_on_termination)
+    # (c) a fresh agent trained on the forest only
+    fresh = ctx.new_learner()
+    steps = len(pool) + len(forest)
+    rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=steps)
+    return ArmResult(rows=rows, env_steps_by_phase={"guide_pool": len(pool), "tree": len(forest)},
+                     updates=fresh.updates, wall_s=time.perf_counter() - t0,
+                     extra={"tree": merge_stats(tree_stats), "guide_final_eval": guide_rows[-1]["eval/return_mean"],
+                            "buffer": forest})
+
+
+def run_fixed_buffer(ctx: Context) -> ArmResult:
+    cfg = ctx.cfg
+    t0 = time.perf_counter()
+    size = cfg.baselines.fixed_buffer_size or cfg.tree.n_samples
+    pool, _ = collect(ctx, "random", ctx.seeds.fixed_pool, size, "fixed_buffer:pool")
+    learner = ctx.new_learner()
+    rows = train_offline(ctx, "fixed_buffer", "train", learner, pool, cfg.learner.updates, env_steps=len(pool))
+    return ArmResult(rows=rows, env_steps_by_phase={"random_pool": len(pool)}, updates=learner.updates,
+                     wall_s=time.perf_counter() - t0, extra={"buffer": pool})
+
+
+def epsilon_at(step: int, total: int, b) -> float:
+    frac = min(step / max(b.epsilon_fraction * total, 1.0), 1.0)
+    return b.epsilon_start + frac * (b.epsilon_end - b.epsilon_start)
+
+
+def run_dqn(ctx: Context) -> ArmResult:
+    """Standard online DQN: epsilon-greedy collection and updates interleaved, circular buffer."""
+    cfg, b = ctx.cfg, ctx.cfg.baselines
+    t0 = time.perf_counter()
+    total = b.dqn_env_steps or cfg.tree.n_samples
+    learner = ctx.new_learner()
+    version, weights = learner.get_weights()
+    collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version)
+    buffer = UniformReplay(b.dqn_buffer_capacity, ctx.obs_dim, circular=True)
+    rng = np.random.default_rng(ctx.seeds.minibatch)
+    U = cfg.learner.updates
+    rows = [ctx.evaluate("dqn", "train", learner, 0, t0)]
+    span = total - b.dqn_learning_starts
+    with ctx.bar(total, "dqn:env steps") as bar:
+        for step in range(1, total + 1):
+            collector.call("set_epsilon", epsilon_at(step - 1, total, b))
+            buffer.add(collector.grow(1))
+            bar.update(1)
+            # spread U updates evenly over the steps after learning_starts
+            due = U * max(0, step - b.dqn_learning_starts) // span
+            while learner.updates < due:
+                metrics = learner.update(buffer.sample(cfg.learner.batch_size, rng))
+                if learner.updates % cfg.learner.eval_every == 0 or learner.updates == U:
+                    rows.append(ctx.evaluate("dqn", "train", learner, step, t0, metrics))
+            if learner.updates and learner.version != version:
+                version, weights = learner.get_weights()
+                collector.set_weights(version, weights)
+    collector.close()
+    return ArmResult(rows=rows, env_steps_by_phase={"epsilon_greedy": total}, updates=learner.updates,
+                     wall_s=time.perf_counter() - t0, extra={"buffer": buffer.contents()})
+
+
+def merge_stats(stats: list[dict]) -> dict:
+    """Sum counts over workers; average ratios and means."""
+    out = {}
+    for key in stats[0]:
+        vals = [s[key] for s in stats]
+        out[key] = float(np.mean(vals)) if ("ratio" in key or "mean" in key or "per_node" in key) else float(
+            np.max(vals) if key.endswith("_max") else np.sum(vals))
+    return out
+
+
+ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn}
+
+
+def arm_summary(result: ArmResult, threshold: float) -> dict:
+    evals = [r for r in result.rows]
+    last = evals[-1]
+    return {
+        "eval_return_mean": last["eval/return_mean"],
+        "eval_return_std": last["eval/return_std"],
+        "best_eval_mean": max(r["eval/return_mean"] for r in evals),
+        "paper_style_best": max(r["eval/paper_style_return"] for r in evals),
+        "env_steps": int(sum(result.env_steps_by_phase.values())),
+        "env_steps_by_phase": result.env_steps_by_phase,
+        "updates": result.updates,
+        "updates_to_solve": updates_to_solve(evals, threshold),
+        "wall_s": round(result.wall_s, 2),
+        **{k: v for k, v in result.extra.items() if k != "buffer"},
+    }

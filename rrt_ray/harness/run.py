@@ -1,0 +1,87 @@
+"""`rrt-ray run`: one config, the arms it names, one results folder."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rrt_ray.config import Config, ConfigError
+from rrt_ray.harness import protocol
+from rrt_ray.harness.results import Recorder, atomic_write, new_run_dir, write_summary
+
+
+def check_runnable(cfg: Config) -> None:
+    """Cross-field checks that need the whole config (raised before anything is written)."""
+    b = cfg.baselines
+    if "dqn" in cfg.run.arms:
+        total = b.dqn_env_steps or cfg.tree.n_samples
+        if b.dqn_learning_starts >= total:
+            raise ConfigError(
+                f"baselines.dqn_learning_starts={b.dqn_learning_starts}: must be below the dqn arm's env steps ({total})")
+    if cfg.env.reward_shaping == "public_code" and cfg.env.id == "CartPole-v1":
+        raise ConfigError("env.reward_shaping='public_code': the public code shapes only Acrobot-v1 and MountainCar-v0")
+
+
+def show_progress(cfg: Config) -> bool:
+    if cfg.run.progress is not None:
+        return cfg.run.progress
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def run(cfg: Config, run_dir: Path | None = None) -> tuple[Path, dict]:
+    check_runnable(cfg)
+    run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write(run_dir / "config.yaml", cfg.to_yaml())
+    recorder = Recorder(run_dir)
+    ctx = protocol.Context(cfg, recorder, show_progress(cfg))
+    notes = []
+    if cfg.env.reward_shaping != "none":
+        notes.append(f"training reward shaped ({cfg.env.reward_shaping}); evaluation uses standard rewards")
+    if cfg.env.max_episode_steps is not None:
+        notes.append(f"training time limit {cfg.env.max_episode_steps} steps; evaluation uses Gymnasium's own")
+    for note in notes:
+        print(f"[rrt-ray] note: {note}", file=sys.stderr)
+    summary = {"name": cfg.run.name, "env": cfg.env.id, "seed": cfg.run.seed, "mode": cfg.run.mode,
+               "solved_threshold": ctx.spec.solved_threshold, "eval_episodes": cfg.eval.episodes,
+               "paper_style_seed": cfg.eval.paper_style_seed, "arms": {}, "notes": notes}
+    t0 = time.perf_counter()
+    buffers = {}
+    try:
+        for arm in cfg.run.arms:
+            runner = protocol.ARMS.get(arm)
+            if arm == "rrt":
+                runner = protocol.run_rrt_paper if cfg.run.mode == "paper" else _online_runner()
+            result = runner(ctx)
+            summary["arms"][arm] = protocol.arm_summary(result, ctx.spec.solved_threshold)
+            buffers[arm] = result.extra.get("buffer")
+            print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
+                  f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
+                  file=sys.stderr)
+    finally:
+        recorder.close()
+    summary["eval_env_steps"] = ctx.evaluator.env_steps
+    summary["wall_s"] = round(time.perf_counter() - t0, 2)
+    _save_buffers(run_dir, buffers)
+    write_summary(run_dir, summary)
+    return run_dir, summary
+
+
+def _online_runner():
+    from rrt_ray.harness.online import run_rrt_online  # issue: online mode lives with the distributed loop
+
+    return run_rrt_online
+
+
+def _save_buffers(run_dir: Path, buffers: dict) -> None:
+    """Each arm's training buffer (observations and actions) for coverage plots."""
+    out = run_dir / "buffers"
+    out.mkdir(exist_ok=True)
+    for arm, t in buffers.items():
+        if t is None:
+            continue
+        np.savez_compressed(out / f"{arm}.npz", **t.as_dict())

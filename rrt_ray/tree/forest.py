@@ -1,0 +1,204 @@
+"""The RRT forest of Algorithm 1: preallocated numpy arrays that double when full.
+
+Node i holds a hidden env state; every non-root node is exactly one transition
+(parent[i] --action[i]--> i), so transitions are contiguous in node order. A node is *valid*
+(may be chosen as nearest) while it is not terminal/truncated and has an untried action.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rrt_ray.tree import guidance
+from rrt_ray.types import Transitions
+
+_GROWN = ("state", "obs", "probs", "key", "parent", "action", "reward", "terminated", "truncated",
+          "elapsed", "depth", "tried", "version", "root")
+
+
+class Forest:
+    def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024):
+        if metric not in guidance.METRICS:
+            raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(guidance.METRICS)}")
+        self.metric = metric
+        self.n_actions = n_actions
+        self.feat_dim = guidance.feature_dim(metric, n_actions, state_dim)
+        self.scale, self._sq_bias = guidance.score_params(metric)
+        cap = max(int(capacity), 16)
+        self.state = np.zeros((cap, state_dim), np.float64)
+        self.obs = np.zeros((cap, obs_dim), np.float32)
+        self.probs = np.zeros((cap, n_actions), np.float32)  # softmax(Q/tau): rollout policy
+        # search key = [feature, -bias]: score = key @ [scale * q, 1]
+        self.key = np.zeros((cap, self.feat_dim + 1), np.float32)
+        self.parent = np.full(cap, -1, np.int32)
+        self.action = np.full(cap, -1, np.int16)
+        self.reward = np.zeros(cap, np.float32)
+        self.terminated = np.zeros(cap, bool)
+        self.truncated = np.zeros(cap, bool)
+        self.elapsed = np.zeros(cap, np.int32)  # env steps since the episode's reset
+        self.depth = np.zeros(cap, np.int32)
+        self.tried = np.zeros((cap, n_actions), bool)
+        self.version = np.zeros(cap, np.int32)
+        self.root = np.zeros(cap, np.int32)
+        self.n_nodes = 0
+        self.n_roots = 0
+        self._query = np.zeros(self.feat_dim + 1, np.float32)
+        self._query[-1] = 1.0
+
+    # -- growth ------------------------------------------------------------------------------
+    @property
+    def capacity(self) -> int:
+        return self.state.shape[0]
+
+    @property
+    def n_transitions(self) -> int:
+        return self.n_nodes - self.n_roots
+
+    def _reserve(self) -> int:
+        i = self.n_nodes
+        if i == self.capacity:
+            new = 2 * self.capacity
+            for name in _GROWN:
+                old = getattr(self, name)
+                grown = np.zeros((new,) + old.shape[1:], old.dtype)
+                if name in ("parent", "action"):
+                    grown.fill(-1)
+                grown[:i] = old
+                setattr(self, name, grown)
+        self.n_nodes = i + 1
+        return i
+
+    def _set_key(self, i: int, feature: np.ndarray) -> None:
+        row = self.key[i]
+        row[:-1] = feature
+        row[-1] = -float(row[:-1] @ row[:-1]) if self._sq_bias else 0.0
+
+    def _invalidate(self, i: int) -> None:
+        self.key[i] = 0.0
+        self.key[i, -1] = -guidance.INVALID_BIAS
+
+    def add_root(self, state, obs, probs, feature, version: int = 0) -> int:
+        i = self._reserve()
+        self.state[i], self.obs[i], self.probs[i] = state, obs, probs
+        self.root[i] = self.n_roots
+        self.version[i] = version
+        self.n_roots += 1
+        self._set_key(i, feature)
+        return i
+
+    def add_child(self, parent: int, action: int, state, obs, reward: float, terminated: bool,
+                  truncated: bool, probs, feature, version: int) -> int:
+        i = self._reserve()
+        self.state[i] = state
+        self.obs[i] = obs
+        self.probs[i] = probs
+        self.parent[i] = parent
+        self.action[i] = action
+        self.reward[i] = reward
+        self.terminated[i] = terminated
+        self.truncated[i] = truncated
+        self.elapsed[i] = self.elapsed[parent] + 1
+        self.depth[i] = self.depth[parent] + 1
+        self.root[i] = self.root[parent]
+        self.version[i] = version
+        if terminated or truncated:
+            self._invalidate(i)
+        else:
+            self._set_key(i, feature)
+        tried = self.tried[parent]
+        tried[action] = True
+        if tried.all():
+            self._invalidate(parent)
+        return i
+
+    # -- search ------------------------------------------------------------------------------
+    def valid_mask(self) -> np.ndarray:
+        n = self.n_nodes
+        return ~(self.terminated[:n] | self.truncated[:n] | self.tried[:n].all(axis=1))
+
+    def nearest(self, target_feature: np.ndarray) -> int:
+        """Index of the valid node that maximises the metric's score against the target, or -1."""
+        q = self._query
+        q[:-1] = target_feature
+        q[:-1] *= self.scale
+        scores = self.key[: self.n_nodes] @ q
+        i = int(scores.argmax())
+        return i if scores[i] > -1e29 else -1
+
+    def untried_probs(self, i: int) -> np.ndarray:
+        p = self.probs[i] * ~self.tried[i]
+        return p / p.sum()
+
+    def node_features(self, low=None, high=None) -> np.ndarray:
+        """Features of every node recomputed from stored data (for tests and re-embedding)."""
+        n = self.n_nodes
+        q = None
+        if self.metric == "euclidean_q":
+            raise ValueError("euclidean_q features need Q values: use reembed(q_values=...)")
+        return guidance.features(self.metric, q, self.probs[:n], self.state[:n], low, high)
+
+    def reembed(self, probs: np.ndarray, features: np.ndarray) -> None:
+        """Replace every node's softmax-Q and feature (after new weights), keeping validity."""
+        n = self.n_nodes
+        self.probs[:n] = probs
+        self.key[:n, :-1] = features
+        self.key[:n, -1] = -(features * features).sum(1) if self._sq_bias else 0.0
+        invalid = ~self.valid_mask()
+        self.key[:n][invalid] = 0.0
+        self.key[:n, -1][invalid] = -guidance.INVALID_BIAS
+
+    # -- export ------------------------------------------------------------------------------
+    def transitions(self, start: int = 0, stop: int | None = None) -> Transitions:
+        """Edges into nodes [start, stop) that are not roots."""
+        stop = self.n_nodes if stop is None else stop
+        idx = np.arange(start, stop)
+        idx = idx[self.parent[idx] >= 0]
+        par = self.parent[idx]
+        return Transitions(
+            obs=self.obs[par].copy(),
+            action=self.action[idx].astype(np.int64),
+            reward=self.reward[idx].copy(),
+            next_obs=self.obs[idx].copy(),
+            terminated=self.terminated[idx].copy(),
+            truncated=self.truncated[idx].copy(),
+            weights_version=self.version[idx].copy(),
+        )
+
+    def stats(self, goal_on_termination: bool) -> dict[str, float]:
+        n = self.n_nodes
+        t = self.n_transitions
+        children = np.bincount(self.parent[:n][self.parent[:n] >= 0], minlength=n)
+        expanded = children[children > 0]
+        goal = int(self.terminated[:n].sum()) if goal_on_termination else 0
+        distinct = len(np.unique(self.state[:n], axis=0)) if n else 0
+        return {
+            "tree/nodes": float(n),
+            "tree/transitions": float(t),
+            "tree/roots": float(self.n_roots),
+            "tree/depth_max": float(self.depth[:n].max()) if n else 0.0,
+            "tree/depth_mean": float(self.depth[:n].mean()) if n else 0.0,
+            "tree/branching_mean": float(expanded.mean()) if expanded.size else 0.0,
+            "tree/distinct_states": float(distinct),
+            "tree/terminal_transitions": float(self.terminated[:n].sum()),
+            "tree/truncated_transitions": float(self.truncated[:n].sum()),
+            "tree/goal_transitions": float(goal),
+            "tree/winning_sample_ratio": goal / t if t else 0.0,
+            "tree/valid_nodes": float(self.valid_mask().sum()),
+        }
+
+    def nbytes(self) -> int:
+        return sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        d = {name: getattr(self, name)[: self.n_nodes].copy() for name in _GROWN}
+        d["n_roots"] = np.array(self.n_roots)
+        return d
+
+    def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
+        n = int(d["state"].shape[0])
+        while self.capacity < n:
+            self.n_nodes = self.capacity
+            self._reserve()
+        for name in _GROWN:
+            getattr(self, name)[:n] = d[name]
+        self.n_nodes, self.n_roots = n, int(d["n_roots"])

@@ -1,0 +1,20 @@
+import os
+
+import numpy as np
+import pytest
+import torch
+
+os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+def random_weights(obs_dim, n_actions, hidden=(64, 64), seed=0):
+    from rrt_ray.learner import QNetwork
+
+    torch.manual_seed(seed)
+    return QNetwork(obs_dim, n_actions, list(hidden)).get_weights()

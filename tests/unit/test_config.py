@@ -1,0 +1,56 @@
+"""Strict, typed configs and the CLI's one-line errors (exit code 2, nothing written)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from rrt_ray.config import ConfigError, build_config, load_config
+
+
+def test_casts_declared_types():
+    cfg = build_config({"learner": {"lr": "3e-4", "updates": "10"}}, {"tree.rollout_k": "7"})
+    assert cfg.learner.lr == pytest.approx(3e-4) and cfg.learner.updates == 10 and cfg.tree.rollout_k == 7
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"tree": {"rollout_k": 0}}, r"tree.rollout_k=0: Input should be greater than or equal to 1"),
+    ({"tree": {"n_samples": 0}}, r"tree.n_samples=0: Input should be greater than or equal to 1"),
+    ({"tree": {"temperature": 0}}, r"tree.temperature=0: Input should be greater than 0"),
+    ({"tree": {"metric": "manhattan"}}, r"tree.metric='manhattan': Input should be 'cosine_softmax_q', 'euclidean_q' or 'euclidean_state'"),
+    ({"tree": {"target": "gaussian"}}, r"tree.target='gaussian': Input should be 'uniform_state' or 'simplex'"),
+    ({"tree": {"rolout_k": 5}}, r"tree.rolout_k: unknown key \(allowed: .*rollout_k"),
+    ({"learner": {"updates": "many"}}, r"learner.updates='many': Input should be a valid integer"),
+    ({"env": {"id": "Nope-v0"}}, r"env.id='Nope-v0': unknown env"),
+    ({"env": {"id": "MountainCar-v0", "state_low": [0.0], "state_high": [1.0]}}, r"env.state_low=\[0.0\]: needs 2 values"),
+    ({"tree": {"target": "simplex", "metric": "euclidean_state"}}, r"tree.target='simplex' needs tree.metric='cosine_softmax_q'"),
+])
+def test_bad_values_name_field_value_and_allowed(data, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        build_config(data)
+    assert "\n" not in str(err.value)
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "rrt_ray", *args], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.mark.parametrize("override", ["tree.rollout_k=0", "tree.metric=l1", "nosuch.key=1", "tree.temperature=-1",
+                                      "env.id=Nope-v0"])
+def test_cli_config_error_exit_2_nothing_written(tmp_path, override):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"run:\n  out_dir: {tmp_path / 'out'}\n")
+    proc = run_cli("run", str(cfg), "--set", override, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and lines[0].startswith("rrt-ray: error: ")
+    assert not (tmp_path / "out").exists()
+
+
+def test_yaml_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- a list\n")
+    with pytest.raises(ConfigError, match="must hold a mapping"):
+        load_config(bad)

@@ -1,0 +1,174 @@
+"""The forest and Algorithm 1's growth, without Ray."""
+
+import numpy as np
+import pytest
+
+from rrt_ray.config import Config
+from rrt_ray.envs import make_env
+from rrt_ray.explorer import Explorer
+from rrt_ray.tree import Forest, guidance
+from tests.conftest import random_weights
+
+METRICS = ["cosine_softmax_q", "euclidean_q", "euclidean_state"]
+
+
+def make_explorer(env_id="MountainCar-v0", seed=0, **tree):
+    cfg = Config(env={"id": env_id}, tree=tree)
+    env = make_env(cfg.env)
+    weights = random_weights(env.obs_dim, env.n_actions)
+    return Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=seed, weights=weights)
+
+
+def test_softmax_and_cosine_hand_values():
+    p = guidance.softmax(np.array([0.0, np.log(3.0)]))
+    np.testing.assert_allclose(p, [0.25, 0.75], rtol=1e-6)
+    p2 = guidance.softmax(np.array([0.0, 2 * np.log(3.0)]), temperature=2.0)
+    np.testing.assert_allclose(p2, [0.25, 0.75], rtol=1e-6)
+    assert guidance.cosine(np.array([1.0, 0.0]), np.array([1.0, 1.0])) == pytest.approx(1 / np.sqrt(2))
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_embed_row_matches_vectorised(metric, rng):
+    q = rng.normal(size=(5, 3)).astype(np.float32)
+    states = rng.uniform(-1, 1, size=(5, 2))
+    low, high = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    probs = guidance.softmax(q, 0.7)
+    feats = guidance.features(metric, q, probs, states, low, high)
+    for i in range(5):
+        p, f = guidance.embed_row(q[i].tolist(), states[i].tolist(), metric, 0.7, low.tolist(), (high - low).tolist())
+        np.testing.assert_allclose(p, probs[i], rtol=1e-5)
+        np.testing.assert_allclose(f, feats[i], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_nearest_equals_brute_force_argmax(metric, rng):
+    n_actions, state_dim = 3, 2
+    forest = Forest(state_dim=state_dim, obs_dim=2, n_actions=n_actions, metric=metric, capacity=16)
+    low, high = np.zeros(state_dim), np.ones(state_dim)
+    feats = []
+    for i in range(300):  # forces several capacity doublings
+        q = rng.normal(size=n_actions).astype(np.float32)
+        state = rng.uniform(0, 1, size=state_dim)
+        probs = guidance.softmax(q)
+        f = guidance.features(metric, q[None], probs[None], state[None], low, high)[0]
+        feats.append(f)
+        if i == 0:
+            forest.add_root(state, state.astype(np.float32), probs, f)
+        else:
+            parent = int(rng.integers(i))
+            untried = np.flatnonzero(~forest.tried[parent])
+            if untried.size == 0:
+                parent = 0
+                untried = np.flatnonzero(~forest.tried[0]) if (~forest.tried[0]).any() else np.array([0])
+            term = bool(rng.random() < 0.1)
+            forest.add_child(parent, int(untried[0]), state, state.astype(np.float32), -1.0, term, False,
+                             probs, f, 0)
+    feats = np.array(feats)
+    valid = forest.valid_mask()
+    assert 0 < valid.sum() < forest.n_nodes  # both kinds present
+    for _ in range(200):
+        q = rng.normal(size=n_actions).astype(np.float32)
+        s = rng.uniform(0, 1, size=state_dim)
+        target = guidance.features(metric, q[None], guidance.softmax(q)[None], s[None], low, high)[0]
+        got = forest.nearest(target)
+        want = guidance.brute_force_nearest(metric, feats, valid, target)
+        assert valid[got]
+        # ties aside, the same node; compare the scores to be robust to float32 ties
+        if got != want:
+            if metric == "cosine_softmax_q":
+                assert guidance.cosine(feats[got], target) == pytest.approx(guidance.cosine(feats[want], target), abs=1e-6)
+            else:
+                assert np.sum((feats[got] - target) ** 2) == pytest.approx(np.sum((feats[want] - target) ** 2), abs=1e-5)
+
+
+def test_no_valid_node_returns_minus_one():
+    forest = Forest(state_dim=2, obs_dim=2, n_actions=2, metric="cosine_softmax_q")
+    p = np.array([0.5, 0.5], np.float32)
+    f = p / np.linalg.norm(p)
+    forest.add_root(np.zeros(2), np.zeros(2, np.float32), p, f)
+    forest.add_child(0, 0, np.ones(2), np.ones(2, np.float32), 1.0, True, False, p, f, 0)
+    forest.add_child(0, 1, np.ones(2), np.ones(2, np.float32), 1.0, False, True, p, f, 0)
+    assert not forest.valid_mask().any()
+    assert forest.nearest(f) == -1
+
+
+@pytest.mark.parametrize("metric", METRICS)
+@pytest.mark.parametrize("batch", [1, 8])
+def test_growth_invariants(metric, batch):
+    ex = make_explorer("CartPole-v1", metric=metric, rollout_k=5, n_samples=700, rollout_batch=batch)
+    t = ex.grow(700)
+    f = ex.forest
+    assert len(t) == 700 and f.n_transitions == 700  # exactly N, never more
+    children = f.parent[: f.n_nodes] >= 0
+    pairs = np.stack([f.parent[: f.n_nodes][children], f.action[: f.n_nodes][children]], 1)
+    assert len(np.unique(pairs, axis=0)) == len(pairs)  # no action tried twice from a node
+    parents = f.parent[: f.n_nodes][children]
+    assert not (f.terminated[parents] | f.truncated[parents]).any()  # never expanded past an episode's end
+    # every transition is what the env does from the parent's restored state
+    env = make_env(Config(env={"id": "CartPole-v1"}).env)
+    for i in np.flatnonzero(children)[:200]:
+        p = f.parent[i]
+        res = env.step_from(f.state[p], int(f.elapsed[p]), int(f.action[i]))
+        np.testing.assert_array_equal(res.state, f.state[i])
+        assert res.terminated == f.terminated[i] and res.truncated == f.truncated[i]
+
+
+def test_rollouts_are_at_most_k_steps():
+    ex = make_explorer("MountainCar-v0", rollout_k=3, n_samples=500)
+    sizes = []
+    nearest = ex.forest.nearest
+
+    def recording_nearest(target):
+        sizes.append(ex.forest.n_nodes)
+        return nearest(target)
+
+    ex.forest.nearest = recording_nearest
+    ex.grow(500)
+    added = np.diff(sizes + [ex.forest.n_nodes])
+    assert added.max() == 3 and added.min() >= 1 and added.sum() == 500 - (sizes[0] - 1)
+
+
+def test_same_seed_same_forest_and_chunking_does_not_matter():
+    a = make_explorer(seed=7, n_samples=900)
+    b = make_explorer(seed=7, n_samples=900)
+    c = make_explorer(seed=8, n_samples=900)
+    ta = a.grow(900)
+    tb = Forest  # noqa: F841  (chunked growth below)
+    parts = [b.grow(k) for k in (1, 250, 333, 316)]
+    tc = c.grow(900)
+    for name in ("obs", "action", "reward", "next_obs", "terminated"):
+        got = np.concatenate([getattr(p, name) for p in parts])
+        np.testing.assert_array_equal(getattr(ta, name), got)
+    np.testing.assert_array_equal(a.forest.state[:901], b.forest.state[:901])
+    assert not np.array_equal(ta.next_obs, tc.next_obs)
+
+
+def test_several_roots_and_stats():
+    ex = make_explorer("Acrobot-v1", n_roots=4, n_samples=300)
+    ex.grow(300)
+    s = ex.stats()
+    assert s["tree/roots"] == 4 and s["tree/transitions"] == 300
+    assert len(set(ex.reset_seeds)) == 4
+    assert all(seed < 1_000_000 for seed in ex.reset_seeds)  # below the evaluation seeds
+    assert s["tree/depth_max"] >= 1 and s["tree/distinct_states"] == 304
+
+
+def test_reembed_after_new_weights_uses_new_q():
+    ex = make_explorer("MountainCar-v0", n_samples=200)
+    ex.grow(200)
+    w2 = random_weights(2, 3, seed=5)
+    ex.set_weights(3, w2)
+    from rrt_ray.learner import NumpyQ
+
+    n = ex.forest.n_nodes
+    probs = guidance.softmax(NumpyQ(w2)(ex.forest.obs[:n]))
+    np.testing.assert_allclose(ex.forest.probs[:n], probs, rtol=1e-5)
+    assert ex.stats()["tree/reembeds"] == 1
+    t = ex.grow(10)
+    assert (t.weights_version == 3).all()
+
+
+def test_simplex_target_and_bytes_per_node():
+    ex = make_explorer("MountainCar-v0", target="simplex", n_samples=2000)
+    ex.grow(2000)
+    assert ex.stats()["tree/bytes_per_node"] <= 300
