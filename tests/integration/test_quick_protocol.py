@@ -1,0 +1,19 @@
+"""End to end: the README's quick CartPole protocol learns (fixed seed, the one evaluator)."""
+
+import json
+
+from rrt_ray.config import load_config
+from rrt_ray.harness.run import run
+
+RANDOM_POLICY_RETURN = 22.0  # CartPole-v1 mean return of a uniformly random policy
+
+
+def test_quick_cartpole_protocol_learns(tmp_path):
+    cfg = load_config("configs/cartpole_quick.yaml")
+    run_dir, summary = run(cfg, tmp_path / "quick")
+    arms = summary["arms"]
+    # the rrt arm's fresh agent, trained on the 1k-transition forest only, is far above random
+    assert arms["rrt"]["eval_return_mean"] >= 5 * RANDOM_POLICY_RETURN, arms["rrt"]
+    assert arms["rrt"]["env_steps"] == cfg.guide.pool_size + cfg.tree.n_samples
+    assert arms["dqn"]["eval_return_mean"] >= 3 * RANDOM_POLICY_RETURN, arms["dqn"]
+    assert json.loads((run_dir / "summary.json").read_text())["arms"].keys() == arms.keys()

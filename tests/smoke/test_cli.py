@@ -1,0 +1,37 @@
+"""The CLI through a subprocess with a tiny budget (CleanRL-style smoke test)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--set", "learner.updates=20", "--set", "learner.eval_every=10", "--set", "learner.batch_size=32",
+        "--set", "guide.pool_size=200", "--set", "tree.n_samples=100", "--set", "eval.episodes=3",
+        "--set", "network.hidden=[32]"]
+
+
+def test_run_writes_config_csv_summary_and_buffers(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
+                           *TINY, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "| rrt |" in proc.stdout and "| dqn |" in proc.stdout
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["learner"]["updates"] == 20 and saved["network"]["hidden"] == [32]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["arms"]) == {"rrt", "fixed_buffer", "dqn"}
+    rrt = summary["arms"]["rrt"]
+    assert rrt["env_steps_by_phase"] == {"guide_pool": 200, "tree": 100} and rrt["env_steps"] == 300
+    assert rrt["tree"]["tree/transitions"] == 100
+    rows = (out / "evaluations.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3 * 3 + 3  # header; guide, fresh, fixed, dqn: evaluations at 0, 10, 20
+    for arm in ("rrt", "fixed_buffer", "dqn"):
+        assert (out / "buffers" / f"{arm}.npz").is_file()
+
+
+def test_help_lists_commands():
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "run" in proc.stdout
