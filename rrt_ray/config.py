@@ -14,7 +14,7 @@ from typing import Any, Literal, Optional
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-Arm = Literal["rrt", "fixed_buffer", "dqn"]
+Arm = Literal["rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
 
 
 class ConfigError(ValueError):

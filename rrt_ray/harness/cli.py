@@ -1,47 +1,95 @@
-"""Command line: `rrt-ray run CONFIG [--set key=value ...]`."""
+"""Command line: `rrt-ray run | sweep | report`."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from rrt_ray.config import ConfigError, load_config
+from rrt_ray.config import ConfigError, load_config, parse_override
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rrt-ray", description="RRT-RL: tree-based sample collection for DQN, on Ray")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the paper's protocol (and baselines) for one config")
-    r.add_argument("config", help="YAML config, e.g. configs/cartpole_quick.yaml")
+    r.add_argument("config", nargs="?", help="YAML config, e.g. configs/cartpole_quick.yaml")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set tree.rollout_k=10 (repeatable)")
     r.add_argument("--out", help="results folder (default: <run.out_dir>/<run.name>-<timestamp>)")
+    r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
     r.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    s = sub.add_parser("sweep", help="run a sweep file's trials with Ray Tune")
+    s.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/quick_k.yaml")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override applied to every trial (repeatable)")
+    s.add_argument("--out", help="Tune storage folder (default: the sweep's out_dir, results/sweeps)")
+    s.add_argument("--resume", action="store_true", help="continue an interrupted sweep of the same name")
+    s.add_argument("--no-report", action="store_true", help="skip writing the report after the sweep")
+    rep = sub.add_parser("report", help="tables and plots from a run or sweep folder")
+    rep.add_argument("dir", help="a run folder or a Tune experiment folder")
+    rep.add_argument("--out", help="where to write (default: DIR/report)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        if args.command == "run":
-            return _run(args)
+        return {"run": _run, "sweep": _sweep, "report": _report}[args.command](args)
     except ConfigError as err:
         print(f"rrt-ray: error: {err}", file=sys.stderr)
         raise SystemExit(2)
-    return 0
 
 
 def _run(args) -> int:
+    from pathlib import Path
+
     from rrt_ray.harness.run import check_runnable, run
 
-    cfg = load_config(args.config, args.overrides)
+    if args.resume:
+        saved = Path(args.resume) / "config.yaml"
+        if not saved.is_file():
+            raise ConfigError(f"--resume {args.resume!r}: no config.yaml there (not a run folder)")
+        cfg = load_config(saved, args.overrides)
+        run_dir = Path(args.resume)
+    else:
+        if not args.config:
+            raise ConfigError("config: give a YAML config (or --resume DIR)")
+        cfg = load_config(args.config, args.overrides)
+        run_dir = Path(args.out) if args.out else None
     check_runnable(cfg)
     if args.print_config:
         print(cfg.to_yaml(), end="")
         return 0
-    run_dir, summary = run(cfg, args.out)
+    run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None)
     print((run_dir / "summary.md").read_text())
     print(f"results: {run_dir}")
+    return 0
+
+
+def _sweep(args) -> int:
+    from rrt_ray.harness.tune import sweep
+
+    overrides = dict(parse_override(o) for o in args.overrides)
+    experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
+    if not args.no_report:
+        from rrt_ray.harness import report
+
+        out = report.main(experiment)
+        print((out / "report.md").read_text())
+        print(f"report: {out}")
+    print(f"experiment: {experiment}")
+    if errors:
+        print(f"rrt-ray: {len(errors)} trial(s) failed; see {experiment}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _report(args) -> int:
+    from rrt_ray.harness import report
+
+    out = report.main(args.dir, out=args.out)
+    print((out / "report.md").read_text())
+    print(f"report: {out}")
     return 0
 
 

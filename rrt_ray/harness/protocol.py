@@ -207,7 +207,19 @@ def merge_stats(stats: list[dict]) -> dict:
     return out
 
 
-ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn}
+def run_rllib_dqn(ctx: Context) -> ArmResult:
+    from rrt_ray.harness.rllib_baseline import run_rllib_dqn as run_rllib  # RLlib only when asked for
+
+    return run_rllib(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder else (lambda row: None))
+
+
+def run_rllib_rrt(ctx: Context) -> ArmResult:
+    from rrt_ray.harness.rllib_rrt import run_rllib_rrt as run_rllib
+
+    return run_rllib(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder else (lambda row: None))
+
+
+ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt}
 
 
 def arm_summary(result: ArmResult, threshold: float) -> dict:

@@ -35,8 +35,9 @@ def atomic_write(path: Path, text: str) -> None:
 class Recorder:
     """Appends one CSV row per evaluation and flushes it, so a crash keeps every finished row."""
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, on_row=None):
         self.run_dir = Path(run_dir)
+        self.on_row = on_row
         self.csv_path = self.run_dir / "evaluations.csv"
         new = not self.csv_path.exists()
         self._fh = open(self.csv_path, "a", newline="")
@@ -49,6 +50,8 @@ class Recorder:
         self.rows.append(row)
         self._writer.writerow(row)
         self._fh.flush()
+        if self.on_row is not None:
+            self.on_row(row)
 
     def close(self) -> None:
         self._fh.close()

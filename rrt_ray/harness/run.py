@@ -32,12 +32,13 @@ def show_progress(cfg: Config) -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
-def run(cfg: Config, run_dir: Path | None = None) -> tuple[Path, dict]:
+def run(cfg: Config, run_dir: Path | None = None, *, on_row=None, **kw) -> tuple[Path, dict]:
+    """Run the config's arms; `on_row(row)` sees every evaluation row as it is logged (Tune reports)."""
     check_runnable(cfg)
     run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write(run_dir / "config.yaml", cfg.to_yaml())
-    recorder = Recorder(run_dir)
+    recorder = Recorder(run_dir, on_row=on_row)
     ctx = protocol.Context(cfg, recorder, show_progress(cfg))
     notes = []
     if cfg.env.reward_shaping != "none":

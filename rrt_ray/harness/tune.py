@@ -1,0 +1,119 @@
+"""`rrt-ray sweep`: every arm as a Tune trial, one trainable, Tune's own checkpointing and logging.
+
+Each trial writes an ordinary run folder (config.yaml, evaluations.csv, summary.json, buffers/)
+under its Tune trial directory, so `rrt-ray report` reads sweeps and single runs alike.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from rrt_ray.config import build_config
+from rrt_ray.harness.sweep import load_sweep, trial_name, trial_overrides
+
+REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std", "eval/return_min",
+               "eval/return_max", "eval/episodes", "eval/paper_style_return", "learner/td_loss")
+
+
+def init_ray() -> None:
+    """Attach to a cluster when RAY_ADDRESS is set (jobs, clusters); else start one sized to this machine."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init()
+    else:
+        ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=False)
+
+
+def trainable(params: dict[str, Any]) -> None:
+    """One trial: build its config, run its arm, report each evaluation to Tune with a checkpoint."""
+    import torch
+    from ray import tune
+
+    from rrt_ray.harness.run import run
+
+    torch.set_num_threads(1)
+    trial = params["trial"]
+    sampled = {k: v for k, v in params.items() if k not in ("trial", "_sweep")}
+    sweep = params["_sweep"]
+    overrides = {**sweep["fixed"], **trial_overrides(trial), **sampled}
+    overrides["run.progress"] = False
+    cfg = build_config(sweep["base"], overrides)
+    run_dir = Path(tune.get_context().get_trial_dir()) / "run"
+    resume = None
+    checkpoint = tune.get_checkpoint()
+    if checkpoint is not None:  # a retry after the trial's process died: continue from the last report
+        resume = checkpoint.to_directory(tempfile.mkdtemp(prefix="rrt-resume-"))
+
+    def on_row(row: dict) -> None:
+        metrics = {k: row[k] for k in REPORT_KEYS if k in row}
+        metrics["phase"] = row.get("phase", "")
+        ckpt_dir = run_dir / "checkpoint"
+        if row.get("phase") != "guide" and ckpt_dir.is_dir():
+            with tempfile.TemporaryDirectory() as tmp:
+                shutil.copytree(ckpt_dir, tmp, dirs_exist_ok=True)
+                tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+        else:
+            tune.report(metrics)
+
+    run(cfg, run_dir, resume=resume, on_row=on_row)
+
+
+def resources(num_actors: int, cpus_per_actor: float):
+    """The trial itself plus one bundle per explorer actor it starts (its children land in the group)."""
+    from ray import tune
+
+    return tune.PlacementGroupFactory([{"CPU": 1}] + [{"CPU": cpus_per_actor}] * num_actors)
+
+
+def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = False, out_dir: str | None = None):
+    from ray import tune
+
+    spec, base, trials = load_sweep(path, overrides)
+    name = spec.name or Path(path).stem
+    storage = Path(out_dir or spec.out_dir).resolve()
+    experiment = storage / name
+    init_ray()
+    probe = build_config(base["base"], base["fixed"])
+    fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))
+    if resume:
+        tuner = tune.Tuner.restore(str(experiment), trainable=fn, resume_unfinished=True, resume_errored=True)
+    else:
+        param_space = {"trial": tune.grid_search(trials), "_sweep": base, **_search_space(spec.search)}
+        tuner = tune.Tuner(
+            fn,
+            param_space=param_space,
+            tune_config=tune.TuneConfig(num_samples=spec.num_samples, max_concurrent_trials=spec.max_concurrent_trials,
+                                        trial_dirname_creator=lambda t: _dirname(t)),
+            run_config=tune.RunConfig(
+                name=name, storage_path=str(storage),
+                failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                verbose=1,
+            ),
+        )
+    grid = tuner.fit()
+    errors = [r.error for r in grid if r.error is not None]
+    return experiment, grid, errors
+
+
+def _dirname(trial) -> str:
+    t = trial.config["trial"]
+    return f"{trial.trial_id}_{trial_name(t)}".replace("/", "_")[:120]
+
+
+def _search_space(search: dict) -> dict:
+    from ray import tune
+
+    space = {}
+    for key, spec in search.items():
+        kind, args = next(iter(spec.items()))
+        space[key] = {"choice": lambda a: tune.choice(a), "uniform": lambda a: tune.uniform(*a),
+                      "loguniform": lambda a: tune.loguniform(*a), "randint": lambda a: tune.randint(*a)}[kind](args)
+    return space

@@ -1,0 +1,57 @@
+"""Sweep files: expansion into trials, and one-line errors with exit code 2 (no Ray started)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rrt_ray.config import ConfigError
+from rrt_ray.harness.sweep import expand, load_sweep, trial_overrides
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def write(tmp_path, text):
+    p = tmp_path / "s.yaml"
+    p.write_text(f"base: {ROOT / 'configs/cartpole_quick.yaml'}\n" + text)
+    return p
+
+
+def test_tree_axes_multiply_only_tree_arms(tmp_path):
+    sweep, base, trials = load_sweep(write(tmp_path, "arms: [rrt, dqn, rrt_online]\nseeds: [0, 1]\n"
+                                                     "grid: {tree.rollout_k: [1, 5, 20], learner.lr: [1.0e-3, 3.0e-4]}\n"))
+    per_arm = {a: sum(t["arm"] == a for t in trials) for a in ("rrt", "dqn", "rrt_online")}
+    assert per_arm == {"rrt": 12, "dqn": 4, "rrt_online": 12}
+    online = next(t for t in trials if t["arm"] == "rrt_online")
+    assert trial_overrides(online)["run.mode"] == "online" and trial_overrides(online)["run.arms"] == ["rrt"]
+
+
+def test_budget_axis_multiplies_every_arm(tmp_path):
+    _, _, trials = load_sweep(write(tmp_path, "arms: [rrt, fixed_buffer]\ngrid: {tree.n_samples: [100, 200]}\n"))
+    assert len(trials) == 4
+
+
+def test_repo_sweep_files_validate():
+    for path in sorted((ROOT / "configs/sweeps").glob("*.yaml")):
+        sweep, _, trials = load_sweep(path)
+        assert trials, path
+
+
+@pytest.mark.parametrize("text, message", [
+    ("arms: [rrt, ppo]\n", r"arms.1='ppo': unknown arm \(allowed: rrt, rrt_online, fixed_buffer, dqn, rllib_dqn, rllib_rrt\)"),
+    ("arms: [rrt]\ngrid: {tree.rollout_k: [5, 0]}\n", r"sweep trial .*rollout_k=0.*: tree.rollout_k=0: Input should be greater than or equal to 1"),
+    ("arms: [rrt]\ngrid: {tree.rollout_k: 5}\n", r"grid.tree.rollout_k=5: Input should be a valid list"),
+    ("arms: [rrt]\ngird: {tree.rollout_k: [5]}\n", r"gird: unknown sweep key \(allowed: .*grid"),
+    ("arms: [rrt]\ngrid: {tree.rolout_k: [5]}\n", r"tree.rolout_k: unknown key"),
+    ("arms: [rrt]\nsearch: {learner.lr: {normal: [0, 1]}}\n", r"search.learner.lr=.*: one of choice, uniform, loguniform, randint"),
+])
+def test_sweep_errors_are_one_line(tmp_path, text, message):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError, match=message):
+        load_sweep(path)
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "sweep", str(path), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("rrt-ray: error: ")
+    assert not (tmp_path / "out").exists()
