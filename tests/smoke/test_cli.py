@@ -35,3 +35,17 @@ def test_run_writes_config_csv_summary_and_buffers(tmp_path):
 def test_help_lists_commands():
     proc = subprocess.run([sys.executable, "-m", "rrt_ray", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "run" in proc.stdout
+
+
+def test_same_config_same_numbers(tmp_path):
+    """Fixed seeds make a run repeatable: every evaluation row matches (wall time aside)."""
+    import csv
+
+    tables = []
+    for k in range(2):
+        out = tmp_path / f"r{k}"
+        subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"), *TINY,
+                        "--out", str(out)], check=True, capture_output=True, timeout=300)
+        with open(out / "evaluations.csv") as fh:
+            tables.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(fh)])
+    assert tables[0] == tables[1]
