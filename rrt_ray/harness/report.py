@@ -1,0 +1,496 @@
+"""`rrt-ray report DIR`: every run folder under DIR -> paper-style tables, convergence and coverage plots.
+
+A run folder is what `rrt-ray run` writes (config.yaml, evaluations.csv, summary.json, buffers/<arm>.npz).
+DIR may be one run folder, a folder of them, or a Tune experiment folder (one run folder per trial,
+beside Tune's own files, which are ignored). Runs are grouped by env, arm and every config field that
+differs across the env's runs (seed and labels aside); each group's figures are taken over its seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from rrt_ray.config import ConfigError
+
+GRID = 40
+"""cells per axis of the fixed state-plane grid that coverage is counted on"""
+ARM_ORDER = ["rrt", "rllib_rrt", "dqn", "rllib_dqn", "fixed_buffer"]
+ARM_COLOURS = {"rrt": "tab:red", "rllib_rrt": "tab:orange", "dqn": "tab:green",
+               "rllib_dqn": "tab:purple", "fixed_buffer": "tab:blue"}
+LABEL_FIELDS = {"run.seed", "run.name", "run.out_dir", "run.progress", "run.arms"}
+"""config fields that label a run rather than change an arm's result: never a table column"""
+DPI = 120
+STYLE = {"font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 9,
+         "figure.titlesize": 12}
+
+
+@dataclass(frozen=True)
+class StatePlane:
+    """Two coordinates of the observation, on fixed bounds (the paper's Figs 3-4 axes)."""
+
+    x_label: str
+    y_label: str
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+    project: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+STATE_PLANES = {
+    "MountainCar-v0": StatePlane("position x (m)", "velocity ẋ (m/step)", (-1.2, 0.6), (-0.07, 0.07),
+                                 lambda o: (o[:, 0], o[:, 1])),
+    # obs = [cos θ1, sin θ1, cos θ2, sin θ2, θ1', θ2']
+    "Acrobot-v1": StatePlane("θ1 (rad)", "θ2 (rad, relative to link 1)", (-math.pi, math.pi), (-math.pi, math.pi),
+                             lambda o: (np.arctan2(o[:, 1], o[:, 0]), np.arctan2(o[:, 3], o[:, 2]))),
+    "CartPole-v1": StatePlane("cart position x (m)", "pole angle θ (rad)", (-2.4, 2.4), (-0.21, 0.21),
+                              lambda o: (o[:, 0], o[:, 2])),
+}
+
+
+# -- coverage and winning samples (pure numpy) ----------------------------------------------------
+def grid_counts(x: np.ndarray, y: np.ndarray, x_range, y_range, bins: int = GRID) -> tuple[np.ndarray, int]:
+    """Transitions per cell of a bins x bins grid on fixed bounds, and how many fell outside it."""
+    ix, iy = _cells(x, *x_range, bins), _cells(y, *y_range, bins)
+    inside = (ix >= 0) & (iy >= 0)
+    counts = np.zeros((bins, bins), np.int64)
+    np.add.at(counts, (ix[inside], iy[inside]), 1)
+    return counts, int((~inside).sum())
+
+
+def _cells(v, lo: float, hi: float, bins: int) -> np.ndarray:
+    v = np.asarray(v, np.float64)
+    ok = np.isfinite(v) & (v >= lo) & (v <= hi)
+    idx = np.full(v.shape, -1, np.int64)
+    idx[ok] = np.minimum(np.floor((v[ok] - lo) / (hi - lo) * bins), bins - 1)  # hi belongs to the last cell
+    return idx
+
+
+def coverage(counts: np.ndarray) -> float:
+    """Share of the grid's cells that hold at least one transition."""
+    return float((counts > 0).mean())
+
+
+def winning_ratio(terminated: np.ndarray, goal_on_termination: bool | None) -> float | None:
+    """Share of transitions that ended at the goal; None where termination is failure (CartPole)."""
+    if not goal_on_termination or len(terminated) == 0:
+        return None
+    return float(np.mean(terminated))
+
+
+def buffer_stats(npz: Path, env_id: str, goal_on_termination: bool | None) -> dict | None:
+    if not npz.is_file():
+        return None
+    with np.load(npz) as d:
+        obs, terminated = d["obs"], d["terminated"].astype(bool)
+    out = {"n": int(len(obs)), "winning_ratio": winning_ratio(terminated, goal_on_termination),
+           "counts": None, "coverage": None, "outside": 0}
+    plane = STATE_PLANES.get(env_id)
+    if plane is not None and len(obs):
+        counts, outside = grid_counts(*plane.project(obs), plane.x_range, plane.y_range)
+        out.update(counts=counts, coverage=coverage(counts), outside=outside)
+    return out
+
+
+# -- finding and loading runs ----------------------------------------------------------------------
+@dataclass
+class ArmRun:
+    """One arm of one run folder."""
+
+    path: Path
+    env: str
+    arm: str
+    seed: int
+    config: dict  # the resolved config, flattened to dotted keys
+    figures: dict  # final figures (summary.json's arm entry, gaps filled from the evaluation rows)
+    rows: pd.DataFrame  # this arm's evaluation rows, guide phase included
+    threshold: float | None
+    buffer: dict | None
+
+
+def find_run_dirs(root: Path) -> tuple[list[Path], list[Path]]:
+    """Run folders under root (root itself included), and unfinished ones (evaluations.csv, no summary)."""
+    done = sorted({p.parent for p in root.rglob("summary.json") if (p.parent / "config.yaml").is_file()})
+    unfinished = sorted({p.parent for p in root.rglob("evaluations.csv") if not (p.parent / "summary.json").exists()})
+    return done, unfinished
+
+
+def load_run(run_dir: Path) -> list[ArmRun]:
+    config = _flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})
+    summary = json.loads((run_dir / "summary.json").read_text())
+    evals = pd.read_csv(run_dir / "evaluations.csv") if (run_dir / "evaluations.csv").is_file() else pd.DataFrame(
+        columns=["arm", "phase", "updates", "env_steps", "eval/return_mean"])
+    env = summary.get("env") or config["env.id"]
+    threshold, goal = summary.get("solved_threshold"), None
+    try:
+        from rrt_ray.envs import get_spec
+
+        spec = get_spec(env)
+        threshold, goal = (spec.solved_threshold if threshold is None else threshold), spec.goal_on_termination
+    except Exception:  # an env this checkout cannot build: report without its facts
+        pass
+    runs = []
+    for arm, fig in summary["arms"].items():
+        rows = evals[evals["arm"] == arm]
+        runs.append(ArmRun(run_dir, env, arm, int(summary.get("seed", config.get("run.seed", 0))), config,
+                           _figures(fig, rows, threshold), rows, threshold,
+                           buffer_stats(run_dir / "buffers" / f"{arm}.npz", env, goal)))
+    return runs
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _figures(fig: dict, rows: pd.DataFrame, threshold: float | None) -> dict:
+    own = rows[rows["phase"] != "guide"].sort_values("updates", kind="stable")
+    fig = dict(fig)
+    if "eval_return_mean" not in fig and len(own):
+        fig["eval_return_mean"] = float(own["eval/return_mean"].iloc[-1])
+    if "best_eval_mean" not in fig and len(own):
+        fig["best_eval_mean"] = float(own["eval/return_mean"].max())
+    if "paper_style_best" not in fig and "eval/paper_style_return" in own:
+        fig["paper_style_best"] = float(own["eval/paper_style_return"].max())
+    if "env_steps" not in fig and len(own):
+        fig["env_steps"] = int(own["env_steps"].max())
+    if "updates_to_solve" not in fig and threshold is not None:
+        hit = own[own["eval/return_mean"] >= threshold]
+        fig["updates_to_solve"] = int(hit["updates"].iloc[0]) if len(hit) else None
+    return fig
+
+
+# -- the table -------------------------------------------------------------------------------------
+def varying_fields(configs: list[dict]) -> list[str]:
+    """Config fields (dotted) whose value differs across the configs, labels and seed aside."""
+    keys = sorted(set().union(*configs))
+    return [k for k in keys if k not in LABEL_FIELDS and len({_key(c.get(k)) for c in configs}) > 1]
+
+
+def _key(v) -> str:
+    return json.dumps(v, sort_keys=True)
+
+
+def _show(v) -> str:
+    return v if isinstance(v, str) else json.dumps(v)
+
+
+def _order(v):
+    return (0, v, "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0, _key(v))
+
+
+def group_runs(runs: list[ArmRun]) -> dict[str, tuple[list[str], dict[tuple, list[ArmRun]]]]:
+    """env -> (varying fields, {(arm, value, ...): [ArmRun per seed]}), in table order."""
+    out = {}
+    for env in sorted({r.env for r in runs}):
+        env_runs = [r for r in runs if r.env == env]
+        fields = varying_fields(list({id(r.config): r.config for r in env_runs}.values()))
+        groups: dict[tuple, list[ArmRun]] = {}
+        for r in env_runs:
+            groups.setdefault((r.arm, *(_key(r.config.get(f)) for f in fields)), []).append(r)
+        order = sorted(groups, key=lambda g: (_arm_rank(g[0]), *(_order(json.loads(v)) for v in g[1:])))
+        out[env] = (fields, {g: sorted(groups[g], key=lambda r: r.seed) for g in order})
+    return out
+
+
+def _arm_rank(arm: str) -> tuple:
+    return (ARM_ORDER.index(arm), "") if arm in ARM_ORDER else (len(ARM_ORDER), arm)
+
+
+def summarise(group: list[ArmRun]) -> dict:
+    """One table row: each figure over the group's seeds (std = sample std, ddof 1)."""
+    f = [r.figures for r in group]
+    solved = [x["updates_to_solve"] for x in f if x.get("updates_to_solve") is not None]
+    phases: dict[str, list[int]] = {}
+    for x in f:
+        for k, v in (x.get("env_steps_by_phase") or {}).items():
+            phases.setdefault(k, []).append(v)
+    buf = [r.buffer for r in group if r.buffer is not None]
+    win = [b["winning_ratio"] for b in buf if b["winning_ratio"] is not None]
+    if not buf:  # no buffers saved: the tree's own count, where there is one
+        win = [x["tree"]["tree/winning_sample_ratio"] for x in f if "tree/winning_sample_ratio" in x.get("tree", {})]
+    cov = [b["coverage"] for b in buf if b["coverage"] is not None]
+    row = {"n_seeds": len(group), "seeds": " ".join(str(r.seed) for r in group)}
+    for name, key in [("final", "eval_return_mean"), ("best", "best_eval_mean"), ("paper_style_best", "paper_style_best")]:
+        row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([x.get(key) for x in f])
+    row["env_steps"] = _mean_std([x.get("env_steps") for x in f])[0]
+    row["env_steps_by_phase"] = " + ".join(f"{k} {np.mean(v):,.0f}" for k, v in phases.items())
+    row["updates_to_solve_median"] = float(np.median(solved)) if solved else math.nan
+    row["n_solved"] = len(solved)
+    row["winning_ratio"], row["winning_ratio_std"] = _mean_std(win)
+    row["coverage"], row["coverage_std"] = _mean_std(cov)
+    return row
+
+
+def _mean_std(values) -> tuple[float, float]:
+    v = np.array([x for x in values if x is not None], np.float64)
+    if not len(v):
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else math.nan
+
+
+def build_table(grouped) -> pd.DataFrame:
+    rows = []
+    for env, (fields, groups) in grouped.items():
+        for (arm, *values), group in groups.items():
+            rows.append({"env": env, "arm": arm, **{f: _show(json.loads(v)) for f, v in zip(fields, values)},
+                         **summarise(group)})
+    table = pd.DataFrame(rows)
+    lead = ["env", "arm", *sorted({f for fields, _ in grouped.values() for f in fields})]
+    return table[lead + [c for c in table.columns if c not in lead]]
+
+
+def _num(x: float, fmt: str = ".1f") -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+def _pm(mean: float, std: float) -> str:
+    return _num(mean) if math.isnan(std) else f"{_num(mean)} ± {_num(std)}"
+
+
+def _pct(x: float) -> str:
+    if math.isnan(x):
+        return "n/a"
+    return f"{100 * x:.1f}%" if x >= 0.01 or x == 0 else f"{100 * x:.3g}%"
+
+
+def markdown_row(row: pd.Series, fields: list[str]) -> list[str]:
+    steps = _num(row.env_steps, ",.0f") + (f" ({row.env_steps_by_phase})" if row.env_steps_by_phase else "")
+    solve = (f"{row.updates_to_solve_median:g}" if row.n_solved else "—") + f" ({row.n_solved}/{row.n_seeds} solved)"
+    return [row.arm, *[str(row[f]) for f in fields], f"{row.n_seeds} ({row.seeds.replace(' ', ', ')})",
+            _pm(row.final_mean, row.final_std), _num(row.best_mean), steps, solve, _num(row.paper_style_best_mean),
+            _pct(row.winning_ratio), _pct(row.coverage)]
+
+
+COLUMNS = ["seeds (n)", "final eval return", "best eval mean", "env steps (all phases)", "updates-to-solve",
+           "paper_style best †", "winning-sample ratio", f"coverage ({GRID}×{GRID})"]
+
+
+def markdown(root: Path, table: pd.DataFrame, grouped, plots: dict, notes: list[str], n_dirs: int) -> str:
+    lines = [f"# RRT-RL report: `{root}`", "",
+             f"{n_dirs} run folder(s), generated {time.strftime('%Y-%m-%d %H:%M')}. Rows are grouped by arm and every "
+             "config field that differs across an env's runs (seed aside); each figure is over the group's seeds, "
+             "mean ± sample std (ddof = 1).", ""]
+    for env, (fields, _) in grouped.items():
+        t = table[table["env"] == env]
+        thr = next(r.threshold for g in grouped[env][1].values() for r in g)
+        lines += [f"## {env}" + (f" (solved at ≥ {thr:g})" if thr is not None else ""), ""]
+        if fields:
+            lines += ["Varies across these runs: " + ", ".join(
+                f"`{f}` ({', '.join(dict.fromkeys(t[f]))})" for f in fields) + ".", ""]
+        head = ["arm", *[f"`{f}`" for f in fields], *COLUMNS]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(markdown_row(r, fields)) + " |" for _, r in t.iterrows()]
+        lines.append("")
+        for kind, paths in plots.get(env, {}).items():
+            lines += [f"![{kind} {p.stem}]({p.name})" for p in paths] + [""]
+    lines += [
+        "**Columns.** *final eval return*: each seed's last greedy evaluation (mean over the evaluator's episodes, "
+        "Gymnasium's standard rewards), then mean ± std over seeds; for `rrt` this is the fresh agent trained on the "
+        "forest (the guide's own training shows only in the plots). *best eval mean*: the best evaluation during "
+        "training, mean over seeds. *env steps*: every env step of every phase, mean over seeds. *updates-to-solve*: "
+        "first evaluation at or above the threshold, median over the seeds that solved. † *paper_style best*: the "
+        "paper's figure, the best single greedy episode from one fixed start under the training reward; not "
+        "comparable across setups. *winning-sample ratio*: share of the buffer's transitions that terminated at the "
+        "goal (n/a for CartPole, where termination is failure). *coverage*: share of the cells of a fixed "
+        f"{GRID}×{GRID} grid on the env's state plane (bounds below) holding at least one buffer observation; mean "
+        "over seeds.", "",
+        "State planes: " + "; ".join(f"{env} {p.x_label} ∈ [{p.x_range[0]:.3g}, {p.x_range[1]:.3g}] × {p.y_label} ∈ "
+                                     f"[{p.y_range[0]:.3g}, {p.y_range[1]:.3g}]" for env, p in STATE_PLANES.items()) + ".",
+    ]
+    if notes:
+        lines += ["", "**Notes.**", *[f"- {n}" for n in notes]]
+    return "\n".join(lines) + "\n"
+
+
+# -- plots -----------------------------------------------------------------------------------------
+def _slug(kind: str, env: str, fields: list[str], values: tuple) -> str:
+    tail = "".join(f"_{f}={_show(json.loads(v))}" for f, v in zip(fields, values))
+    return re.sub(r"[^A-Za-z0-9._=-]+", "-", f"{kind}_{env}{tail}").strip("-") + ".png"
+
+
+def _combo_title(fields: list[str], values: tuple) -> str:
+    return ", ".join(f"{f}={_show(json.loads(v))}" for f, v in zip(fields, values))
+
+
+def _mean_band(curves: list[pd.Series]):
+    """Seeds' curves on the union of their x values (each interpolated inside its own range): mean, min, max."""
+    grid = np.unique(np.concatenate([c.index.to_numpy(np.float64) for c in curves]))
+    ys = np.full((len(curves), len(grid)), np.nan)
+    for i, c in enumerate(curves):
+        x = c.index.to_numpy(np.float64)
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        ys[i, inside] = np.interp(grid[inside], x, c.to_numpy(np.float64))
+    return grid, np.nanmean(ys, 0), np.nanmin(ys, 0), np.nanmax(ys, 0)
+
+
+def _curve(rows: pd.DataFrame, x: str) -> pd.Series:
+    return rows.dropna(subset=[x, "eval/return_mean"]).groupby(x, sort=True)["eval/return_mean"].last()
+
+
+def _draw_line(ax, curves, colour, label, **kw):
+    curves = [c for c in curves if len(c)]
+    if not curves:
+        return
+    x, mean, lo, hi = _mean_band(curves)
+    ax.plot(x, mean, color=colour, label=label, lw=kw.pop("lw", 1.8), **kw)
+    ax.fill_between(x, lo, hi, color=colour, alpha=0.15 if kw.get("ls") is None else 0.07, lw=0)
+
+
+def _draw_point(ax, rows_per_seed, colour, label, **kw):
+    """An offline arm on the env-steps axis: all its steps come before training, so one point (final eval)."""
+    xs = [r["env_steps"].max() for r in rows_per_seed]
+    ys = [r.sort_values("updates", kind="stable")["eval/return_mean"].iloc[-1] for r in rows_per_seed]
+    y = float(np.mean(ys))
+    ax.errorbar([np.mean(xs)], [y], yerr=[[y - min(ys)], [max(ys) - y]], fmt=kw.pop("fmt", "o"), color=colour,
+                capsize=4, ms=7, label=label, **kw)
+
+
+def plot_convergence(env: str, groups: dict[str, list[ArmRun]], threshold, title: str, path: Path) -> None:
+    from matplotlib import rc_context
+    from matplotlib.figure import Figure
+
+    with rc_context(STYLE):
+        fig = Figure(figsize=(12, 4.6), dpi=DPI, layout="constrained")
+        ax_u, ax_s = fig.subplots(1, 2, sharey=True)
+        for i, (arm, group) in enumerate(groups.items()):
+            colour = ARM_COLOURS.get(arm, f"C{5 + i % 5}")
+            own = [r.rows[r.rows["phase"] != "guide"] for r in group if len(r.rows)]
+            guide = [r.rows[r.rows["phase"] == "guide"] for r in group if (r.rows["phase"] == "guide").any()]
+            own = [o for o in own if len(o)]
+            if not own:
+                continue
+            label = f"{arm} (n={len(own)})"
+            _draw_line(ax_u, [_curve(o, "updates") for o in own], colour, label)
+            if all(o["env_steps"].nunique() == 1 for o in own):
+                _draw_point(ax_s, own, colour, label + ", offline")
+            else:
+                _draw_line(ax_s, [_curve(o, "env_steps") for o in own], colour, label)
+            if guide:  # the guide's own training (its pool is inside the arm's env steps already)
+                _draw_line(ax_u, [_curve(g, "updates") for g in guide], colour, f"{arm} guide (own training)",
+                           ls=":", lw=1.2, alpha=0.55)
+        for ax in (ax_u, ax_s):
+            if threshold is not None:
+                ax.axhline(threshold, color="0.3", ls="--", lw=1, label=f"solved (≥ {threshold:g})")
+            ax.grid(alpha=0.3)
+        ax_u.set(xlabel="gradient updates", ylabel="eval return (greedy, mean over episodes)",
+                 title="vs gradient updates")
+        ax_s.set(xlabel="env steps (all phases)", title="vs env steps (offline arms: one point, all steps before training)")
+        ax_s.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        ax_u.legend(loc="best")
+        ax_s.legend(loc="best")
+        fig.suptitle(f"{env}{' · ' + title if title else ''} — convergence (line: mean over seeds, band: min–max)")
+        fig.savefig(path, dpi=DPI)
+
+
+def plot_coverage(env: str, groups: dict[str, list[ArmRun]], title: str, path: Path) -> bool:
+    from matplotlib import rc_context
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+
+    plane = STATE_PLANES[env]
+    panels = []
+    for arm, group in groups.items():
+        bufs = [r.buffer for r in group if r.buffer is not None and r.buffer["counts"] is not None]
+        if bufs:
+            counts = sum(b["counts"] for b in bufs)
+            share = counts / max(sum(b["n"] for b in bufs) - sum(b["outside"] for b in bufs), 1)
+            panels.append((arm, bufs, np.ma.masked_equal(share, 0)))
+    if not panels:
+        return False
+    positive = np.concatenate([p[2].compressed() for p in panels])
+    norm = LogNorm(vmin=positive.min(), vmax=max(positive.max(), positive.min() * 10))
+    xe = np.linspace(*plane.x_range, GRID + 1)
+    ye = np.linspace(*plane.y_range, GRID + 1)
+    with rc_context(STYLE):
+        fig = Figure(figsize=(4.2 * len(panels) + 1.2, 4.6), dpi=DPI, layout="constrained")
+        axes = np.atleast_1d(fig.subplots(1, len(panels), sharex=True, sharey=True))
+        for ax, (arm, bufs, share) in zip(axes, panels):
+            mesh = ax.pcolormesh(xe, ye, share.T, norm=norm, cmap="viridis")
+            ax.set_facecolor("0.93")
+            cov = np.mean([b["coverage"] for b in bufs])
+            wins = [b["winning_ratio"] for b in bufs if b["winning_ratio"] is not None]
+            win = _pct(float(np.mean(wins))) if wins else "n/a"
+            n = sum(b["n"] for b in bufs)
+            outside = sum(b["outside"] for b in bufs)
+            extra = f", {_pct(outside / n)} outside grid" if outside else ""
+            ax.set_title(f"{arm}\ncoverage {_pct(cov)} · winning-sample ratio {win}\n"
+                         f"{n:,} transitions, {len(bufs)} seed(s){extra}")
+            ax.set_xlabel(plane.x_label)
+            ax.set_xlim(*plane.x_range)
+            ax.set_ylim(*plane.y_range)
+        axes[0].set_ylabel(plane.y_label)
+        fig.colorbar(mesh, ax=list(axes), label="share of transitions per cell (log scale)", shrink=0.9,
+                     pad=0.01, fraction=0.03)
+        fig.suptitle(f"{env}{' · ' + title if title else ''} — buffer state coverage "
+                     f"({GRID}×{GRID} grid on fixed bounds, seeds pooled; grey = never visited)")
+        fig.savefig(path, dpi=DPI)
+    return True
+
+
+def plot_all(grouped, out: Path) -> dict[str, dict[str, list[Path]]]:
+    """One convergence and one coverage PNG per env and combination of varying values."""
+    written: dict[str, dict[str, list[Path]]] = {}
+    for env, (fields, groups) in grouped.items():
+        combos: dict[tuple, dict[str, list[ArmRun]]] = {}
+        for (arm, *values), group in groups.items():
+            combos.setdefault(tuple(values), {})[arm] = group
+        threshold = next(r.threshold for g in groups.values() for r in g)
+        mine = written.setdefault(env, {"convergence": [], "coverage": []})
+        for values, by_arm in combos.items():
+            title = _combo_title(fields, values)
+            path = out / _slug("convergence", env, fields, values)
+            plot_convergence(env, by_arm, threshold, title, path)
+            mine["convergence"].append(path)
+            path = out / _slug("coverage", env, fields, values)
+            if env in STATE_PLANES and plot_coverage(env, by_arm, title, path):
+                mine["coverage"].append(path)
+    return written
+
+
+# -- entry point -----------------------------------------------------------------------------------
+def main(dir: str | Path, out: str | Path | None = None) -> Path:
+    """Write report.md, report.csv and the PNGs for every run folder under `dir`; returns the folder written."""
+    root = Path(dir)
+    if not root.is_dir():
+        raise ConfigError(f"report: {str(root)!r} is not a folder (expected a run folder or a folder holding run folders)")
+    run_dirs, unfinished = find_run_dirs(root)
+    runs, notes = [], []
+    for d in run_dirs:
+        try:
+            runs += load_run(d)
+        except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as err:
+            notes.append(f"skipped `{d}`: {type(err).__name__}: {err}")
+    notes += [f"unfinished (evaluations.csv but no summary.json), not in the tables: `{d}`" for d in unfinished]
+    if not runs:
+        extra = f"; {len(unfinished)} unfinished run folder(s) without summary.json" if unfinished else ""
+        extra += f"; {len(notes) - len(unfinished)} unreadable" if len(notes) > len(unfinished) else ""
+        raise ConfigError(f"report: no run folders under {str(root)!r} (expected summary.json with config.yaml beside "
+                          f"it, as `rrt-ray run` writes{extra})")
+    seen: dict[tuple, Path] = {}
+    for r in runs:
+        key = (r.env, r.arm, r.seed, _key({k: v for k, v in r.config.items() if k not in LABEL_FIELDS}))
+        if key in seen:
+            notes.append(f"{r.env} {r.arm} seed {r.seed}: same config in `{seen[key]}` and `{r.path}`; both counted")
+        seen.setdefault(key, r.path)
+    out = Path(out) if out is not None else root / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    grouped = group_runs(runs)
+    table = build_table(grouped)
+    plots = plot_all(grouped, out)
+    table.to_csv(out / "report.csv", index=False)
+    (out / "report.md").write_text(markdown(root, table, grouped, plots, notes, len(run_dirs)))
+    return out
