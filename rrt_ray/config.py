@@ -95,7 +95,7 @@ class TreeConfig(_Section):
     rollout_k: int = Field(default=5, ge=1)
     """K: steps per rollout from the nearest node"""
     temperature: float = Field(default=1.0, gt=0)
-    """tau in softmax(Q / tau), used for both the feature and the rollout's action sampling"""
+    """tau of the rollout policy softmax(Q / tau); node features stay softmax(Q) (the paper)"""
     metric: Literal["cosine_softmax_q", "euclidean_q", "euclidean_state"] = "cosine_softmax_q"
     target: Literal["uniform_state", "simplex"] = "uniform_state"
     """random target: a uniform hidden state inside the bounds (paper) or a uniform point of the softmax simplex"""

@@ -129,14 +129,6 @@ class Forest:
         p = self.probs[i] * ~self.tried[i]
         return p / p.sum()
 
-    def node_features(self, low=None, high=None) -> np.ndarray:
-        """Features of every node recomputed from stored data (for tests and re-embedding)."""
-        n = self.n_nodes
-        q = None
-        if self.metric == "euclidean_q":
-            raise ValueError("euclidean_q features need Q values: use reembed(q_values=...)")
-        return guidance.features(self.metric, q, self.probs[:n], self.state[:n], low, high)
-
     def reembed(self, probs: np.ndarray, features: np.ndarray) -> None:
         """Replace every node's softmax-Q and feature (after new weights), keeping validity."""
         n = self.n_nodes

@@ -38,9 +38,15 @@ def feature_dim(metric: str, n_actions: int, state_dim: int) -> int:
 
 
 def features(metric: str, q: np.ndarray | None, probs: np.ndarray | None, states: np.ndarray | None, low=None, high=None) -> np.ndarray:
-    """Node (or target) features for `metric`, one row per input row."""
+    """Node (or target) features for `metric`, one row per input row.
+
+    The cosine feature is softmax(Q) itself (the paper), whatever the rollout temperature: a high tau
+    flattens the rollout's action choice without flattening the geometry nodes are compared in.
+    `probs` is used only when there is no Q (simplex targets are already points of the simplex).
+    """
     if metric == "cosine_softmax_q":
-        return probs / np.sqrt((probs * probs).sum(axis=-1, keepdims=True))
+        p = softmax(q) if q is not None else np.asarray(probs, np.float32)
+        return p / np.sqrt((p * p).sum(axis=-1, keepdims=True))
     if metric == "euclidean_q":
         return np.asarray(q, np.float32)
     if metric == "euclidean_state":
@@ -56,8 +62,10 @@ def embed_row(q: list[float], state: list[float], metric: str, temperature: floa
     z = sum(e)
     probs = [v / z for v in e]
     if metric == "cosine_softmax_q":
-        norm = math.sqrt(sum(p * p for p in probs))
-        return probs, [p / norm for p in probs]
+        if temperature != 1.0:  # the feature is softmax(Q) at tau = 1 (see features())
+            e = [math.exp(v - m) for v in q]
+        norm = math.sqrt(sum(v * v for v in e))  # softmax's normaliser cancels in the unit vector
+        return probs, [v / norm for v in e]
     if metric == "euclidean_q":
         return probs, q
     return probs, [(s - lo) / sp for s, lo, sp in zip(state, low, span)]

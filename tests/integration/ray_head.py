@@ -43,9 +43,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping
 
-# Ray puts sockets at <temp root>/session_<date>_<time>_<us>_<pid>/sockets/<name>:
-# about 65 characters after the root, against a 107-character limit.
-MAX_TEMP_ROOT_LEN = 40
+# Ray 2.61 puts Unix sockets at <temp root>/session_<date>_<time>_<us>_<pid>/sockets/
+# dash_<Module>Head: up to ~70 characters after the root (7-digit pids), against
+# the 107 characters a socket path may have.
+MAX_TEMP_ROOT_LEN = 37
 
 _PORT_NAMES = (
     "gcs",
@@ -135,14 +136,18 @@ def pick_free_ports(names=_PORT_NAMES) -> dict[str, int]:
 
 
 def _short_temp_root(base_dir: Path | None) -> tuple[Path, bool]:
-    """A fresh, short directory for RAY_TMPDIR; True if we must remove it."""
+    """A fresh, short directory for RAY_TMPDIR; True if we made it (and remove it).
+
+    base_dir itself when it is empty (e.g. ``tmp_path_factory.mktemp("rh")``) and
+    short enough; else a fresh dir inside it; else a fresh ``/tmp/rayhead-*``.
+    """
     if base_dir is not None:
         base_dir = Path(base_dir).resolve()
         base_dir.mkdir(parents=True, exist_ok=True)
-        root = Path(tempfile.mkdtemp(prefix="r", dir=base_dir))
-        if len(str(root)) <= MAX_TEMP_ROOT_LEN:
-            return root, False
-        root.rmdir()
+        if not any(base_dir.iterdir()) and len(str(base_dir)) <= MAX_TEMP_ROOT_LEN:
+            return base_dir, False
+        if len(str(base_dir)) + 10 <= MAX_TEMP_ROOT_LEN:
+            return Path(tempfile.mkdtemp(prefix="r", dir=base_dir)), False
     return Path(tempfile.mkdtemp(prefix="rayhead-", dir="/tmp")), True
 
 
@@ -190,13 +195,6 @@ def _diagnostics(head: RayHead) -> str:
         if p.exists():
             parts.append(f"--- {p} ---\n{_tail(p, 2000)}")
     return "\n".join(parts)
-
-
-def _pgid_of(pid: int) -> int | None:
-    try:
-        return os.getpgid(pid)
-    except ProcessLookupError:
-        return None
 
 
 def our_processes(pgid: int, temp_root: Path) -> list[tuple[int, str]]:
@@ -277,9 +275,9 @@ def ray_head(
 ) -> Iterator[RayHead]:
     """Start a private local Ray head; yield a RayHead; stop it by process group.
 
-    base_dir: where to put the temp root (e.g. ``tmp_path_factory.mktemp("rh")``);
-    if the result would be too long for Ray's socket paths, a short dir under /tmp
-    is used instead and removed afterwards.
+    base_dir: the temp root, or where to make it (e.g.
+    ``tmp_path_factory.mktemp("rh")``); if that would be too long for Ray's socket
+    paths, a fresh dir under /tmp is used instead and removed afterwards.
     """
     temp_root, remove_root = _short_temp_root(Path(base_dir) if base_dir else None)
     token = secrets.token_hex(32) if token_auth else None
@@ -365,5 +363,13 @@ def ray_head(
         head.extra["stop_s"] = time.monotonic() - t_stop
         log_fh.close()
         head.extra["survivors"] = our_processes(pgid, temp_root)
-        if remove_root and not head.extra["survivors"]:
-            shutil.rmtree(temp_root, ignore_errors=True)
+        t_clean = time.monotonic()
+        if not head.extra["survivors"]:
+            if remove_root:
+                shutil.rmtree(temp_root, ignore_errors=True)
+            else:
+                # Keep the logs; drop unpacked working dirs and pip virtualenvs
+                # (a runtime env's virtualenv clones the whole venv: GBs).
+                for d in temp_root.glob("session_*/runtime_resources"):
+                    shutil.rmtree(d, ignore_errors=True)
+        head.extra["cleanup_s"] = time.monotonic() - t_clean

@@ -104,8 +104,10 @@ def head(tmp_path_factory):
     assert h.extra["survivors"] == [], h.extra["survivors"]
     assert our_processes(h.pid, h.temp_root) == []
     assert _ps_lines_of(h.pid, h.temp_root) == []
-    print(f"head up in {h.extra['startup_s']:.1f}s, down in {h.extra['stop_s']:.1f}s "
-          f"({h.extra['stopped_by']})")
+    print(
+        f"head up in {h.extra['startup_s']:.1f}s, down in {h.extra['stop_s']:.1f}s "
+        f"({h.extra['stopped_by']}), temp files removed in {h.extra['cleanup_s']:.1f}s"
+    )
 
 
 @pytest.mark.ray
@@ -217,3 +219,38 @@ def test_dashboard_bound_to_loopback_only(head):
             local.append(ip_hex)
     assert local, f"nothing listens on {port}"
     assert set(local) == {"0100007F"}, local  # 127.0.0.1, little-endian hex
+
+
+# Reports where `rrt-ray` and the package come from inside the job.
+PROBE = (
+    "import json, os, shutil, sys, rrt_ray; "
+    "json.dump({'rrt_ray_script': shutil.which('rrt-ray'), 'prefix': sys.prefix, "
+    "'rrt_ray_file': rrt_ray.__file__, 'dedup': os.environ.get('RAY_DEDUP_LOGS')}, "
+    "open(sys.argv[1], 'w'))"
+)
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_submit_sh_with_runtime_env_yaml_installs_package(head, tmp_path):
+    """cluster/submit.sh with cluster/runtime_env.yaml, for real: Ray builds the job's
+    virtualenv (a clone of the cluster's Python) and pip-installs the uploaded repo
+    into it, so `rrt-ray` is on the job's PATH. ~30 s here, all of it the clone."""
+    out = tmp_path / "probe.json"
+    env = dict(head.env)
+    env["RAY_ADDRESS"] = head.dashboard_url
+    r = subprocess.run(
+        ["bash", str(REPO / "cluster" / "submit.sh"), "--", "python", "-c", PROBE, str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd="/",
+    )
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+    data = json.loads(out.read_text())
+    assert data["dedup"] == "0"
+    assert "/runtime_resources/pip/" in data["prefix"], data
+    assert data["rrt_ray_script"] == str(Path(data["prefix"]) / "bin" / "rrt-ray"), data
+    # The code imported is the uploaded copy (working_dir is first on PYTHONPATH).
+    assert "/runtime_resources/working_dir_files/" in data["rrt_ray_file"], data
