@@ -57,7 +57,7 @@ RUNTIME_ENV = {
     "env_vars": {"RAY_DEDUP_LOGS": "0"},
 }
 
-SUBMIT_TIMEOUT_S = 90
+SUBMIT_TIMEOUT_S = 300
 
 
 def check_result(out_dir: Path) -> None:
@@ -254,3 +254,26 @@ def test_submit_sh_with_runtime_env_yaml_installs_package(head, tmp_path):
     assert data["rrt_ray_script"] == str(Path(data["prefix"]) / "bin" / "rrt-ray"), data
     # The code imported is the uploaded copy (working_dir is first on PYTHONPATH).
     assert "/runtime_resources/working_dir_files/" in data["rrt_ray_file"], data
+
+
+@pytest.mark.ray
+def test_tiny_sweep_via_job_submit_matches_direct_sweep(head, tmp_path):
+    """`ray job submit -- rrt-ray sweep` on a real head gives the same result table as `rrt-ray sweep` here."""
+    job_out = tmp_path / "job_sweep"
+    submission_id = f"rrt-ray-sweep-{int(time.time() * 1000)}"
+    r = _ray(head, "job", "submit", "--address", head.dashboard_url, "--submission-id", submission_id,
+             "--working-dir", str(REPO), "--runtime-env-json", json.dumps(RUNTIME_ENV), "--",
+             "rrt-ray", "sweep", "configs/sweeps/tiny.yaml", "--out", str(job_out), timeout=SUBMIT_TIMEOUT_S)
+    log = f"exit {r.returncode}\n--- stdout ---\n{r.stdout[-4000:]}\n--- stderr ---\n{r.stderr[-4000:]}"
+    assert r.returncode == 0, log
+    assert f"Job '{submission_id}' succeeded" in r.stdout, log
+    summaries = sorted(job_out.glob("tiny/*/run/summary.json"))
+    assert len(summaries) == 3, log  # rrt x K in {1, 5}, dqn once
+    job_table = (job_out / "tiny" / "report" / "report.csv").read_text()
+
+    direct_out = tmp_path / "direct_sweep"
+    env = {k: v for k, v in head.env.items() if k != "RAY_ADDRESS"}  # a local Ray of its own, not the head
+    d = subprocess.run([sys.executable, "-m", "rrt_ray", "sweep", "configs/sweeps/tiny.yaml", "--out", str(direct_out)],
+                       capture_output=True, text=True, timeout=SUBMIT_TIMEOUT_S, cwd=REPO, env=env)
+    assert d.returncode == 0, d.stderr[-4000:]
+    assert (direct_out / "tiny" / "report" / "report.csv").read_text() == job_table
