@@ -133,7 +133,6 @@ def test_same_seed_same_forest_and_chunking_does_not_matter():
     b = make_explorer(seed=7, n_samples=900)
     c = make_explorer(seed=8, n_samples=900)
     ta = a.grow(900)
-    tb = Forest  # noqa: F841  (chunked growth below)
     parts = [b.grow(k) for k in (1, 250, 333, 316)]
     tc = c.grow(900)
     for name in ("obs", "action", "reward", "next_obs", "terminated"):
