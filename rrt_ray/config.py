@@ -142,15 +142,17 @@ class ExplorerConfig(_Section):
     num_actors: int = Field(default=0, ge=0)
     """0 = run inline in the driver without Ray; >0 = that many Ray explorer actors"""
     cpus_per_actor: float = Field(default=1.0, gt=0)
+    """CPUs each explorer actor reserves in Ray (fractions let several share a core)"""
     sync_every: int = Field(default=100, ge=1)
     """learner publishes weights every S updates (online mode)"""
     grow_chunk: int = Field(default=250, ge=1)
-    """transitions per grow() call (the unit that crosses to the learner)"""
+    """transitions per grow() call (the unit that crosses to the learner; per actor when distributed)"""
     warmup_steps: int = Field(default=0, ge=0)
-    """online mode: random-walk steps before the tree starts (counted)"""
+    """online mode: random-walk steps before the tree starts (counted, learnt on before the first grow)"""
     updates_per_sample: float = Field(default=1.0, gt=0)
-    """online mode: gradient updates per collected transition"""
+    """online mode: gradient updates per collected transition; learner.updates is the total, any left run after the budget"""
     max_restarts: int = Field(default=3, ge=0)
+    """Ray restarts per explorer actor; each new life is re-seeded, re-synced and logged"""
 
 
 class Config(_Section):

@@ -28,6 +28,20 @@ def worker_factory(kind: str, cfg, seed: np.random.SeedSequence, weights=None, v
     raise ValueError(f"unknown collector kind {kind!r}")
 
 
+class RestartLog:
+    """Every explorer-actor restart in this process: pools come and go, the run's tally stays."""
+
+    def __init__(self):
+        self.events: list[dict] = []
+
+    @property
+    def count(self) -> int:
+        return len(self.events)
+
+
+RESTARTS = RestartLog()  # RayPool appends; run() reports it in the summary
+
+
 def split(n: int, parts: int) -> list[int]:
     """n as `parts` near-equal shares that sum to n exactly."""
     base, extra = divmod(n, parts)
@@ -50,6 +64,10 @@ class InlinePool:
 
     def call(self, method: str, *args):
         return [getattr(w, method)(*args) for w in self.workers]
+
+    def call_each(self, method: str, args: list) -> list:
+        """One argument per worker, e.g. restoring each one's checkpointed state."""
+        return [getattr(w, method)(a) for w, a in zip(self.workers, args)]
 
     def stats(self) -> list[dict]:
         return [w.stats() for w in self.workers]

@@ -69,6 +69,7 @@ class Context:
         self.recorder = recorder
         self.progress = progress
         self.n_workers = max(cfg.explorer.num_actors, 1)
+        self.checkpoint = None  # harness.checkpoint.RunCheckpoint, set by run(); online mode saves into it
 
     def new_learner(self) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
@@ -93,7 +94,7 @@ class Context:
 def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[Transitions, list[dict]]:
     """Grow n transitions with `kind` collectors (inline or Ray actors), with a progress bar."""
     pool = make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), **kw)
-    chunk = ctx.cfg.explorer.grow_chunk
+    chunk = ctx.cfg.explorer.grow_chunk * ctx.n_workers  # each actor grows one grow_chunk per call
     parts = []
     with ctx.bar(n, desc) as bar:
         done = 0
@@ -178,11 +179,16 @@ def run_dqn(ctx: Context) -> ArmResult:
     U = cfg.learner.updates
     rows = [ctx.evaluate("dqn", "train", learner, 0, t0)]
     span = total - b.dqn_learning_starts
+    # inline: one env step at a time; on a Ray actor a round trip per step would dominate, so
+    # grow_chunk steps per call, with epsilon and weights updated once per chunk
+    chunk = 1 if cfg.explorer.num_actors == 0 else cfg.explorer.grow_chunk
     with ctx.bar(total, "dqn:env steps") as bar:
-        for step in range(1, total + 1):
-            collector.call("set_epsilon", epsilon_at(step - 1, total, b))
-            buffer.add(collector.grow(1))
-            bar.update(1)
+        for start in range(0, total, chunk):
+            k = min(chunk, total - start)
+            step = start + k
+            collector.call("set_epsilon", epsilon_at(start, total, b))
+            buffer.add(collector.grow(k))
+            bar.update(k)
             # spread U updates evenly over the steps after learning_starts
             due = U * max(0, step - b.dqn_learning_starts) // span
             while learner.updates < due:
@@ -208,15 +214,15 @@ def merge_stats(stats: list[dict]) -> dict:
 
 
 def run_rllib_dqn(ctx: Context) -> ArmResult:
-    from rrt_ray.harness.rllib_baseline import run_rllib_dqn as run_rllib  # RLlib only when asked for
+    from rrt_ray.harness.rllib_baseline import run_arm  # RLlib only when asked for
 
-    return run_rllib(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder else (lambda row: None))
+    return run_arm(ctx)
 
 
 def run_rllib_rrt(ctx: Context) -> ArmResult:
-    from rrt_ray.harness.rllib_rrt import run_rllib_rrt as run_rllib
+    from rrt_ray.harness.rllib_rrt import run_arm
 
-    return run_rllib(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder else (lambda row: None))
+    return run_arm(ctx)
 
 
 ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt}

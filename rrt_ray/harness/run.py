@@ -6,11 +6,13 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from rrt_ray.config import Config, ConfigError
-from rrt_ray.harness import protocol
+from rrt_ray.harness import checkpoint, protocol
+from rrt_ray.harness.collect import RESTARTS
 from rrt_ray.harness.results import Recorder, atomic_write, new_run_dir, write_summary
 
 
@@ -32,14 +34,31 @@ def show_progress(cfg: Config) -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
-def run(cfg: Config, run_dir: Path | None = None, *, on_row=None, **kw) -> tuple[Path, dict]:
-    """Run the config's arms; `on_row(row)` sees every evaluation row as it is logged (Tune reports)."""
+def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = None,
+        on_row: Callable[[dict], None] | None = None) -> tuple[Path, dict]:
+    """Run the configured arms into run_dir, calling on_row(row) after each evaluation.
+
+    With `resume` (an interrupted run's folder, or its checkpoint folder), finished arms are taken
+    from the checkpoint and an unfinished online loop continues from its last loop boundary."""
     check_runnable(cfg)
+    if resume is not None:
+        resume = Path(resume)
+        run_dir = Path(run_dir) if run_dir else (resume if (resume / checkpoint.DIR).is_dir() else resume.parent)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint.prepare_resume(cfg, resume, run_dir)
     run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write(run_dir / "config.yaml", cfg.to_yaml())
+    ckpt = checkpoint.RunCheckpoint(run_dir)
+    finished = ckpt.finished() if resume is not None else {}
+    if resume is None:
+        ckpt.clear(cfg)
+    elif (run_dir / "evaluations.csv").exists():
+        (run_dir / "evaluations.csv").unlink()  # rewritten below from the checkpoint, without the lost tail
+    RESTARTS.events[:] = finished[list(finished)[-1]]["restart_events"] if finished else []
     recorder = Recorder(run_dir, on_row=on_row)
     ctx = protocol.Context(cfg, recorder, show_progress(cfg))
+    ctx.checkpoint = ckpt
     notes = []
     if cfg.env.reward_shaping != "none":
         notes.append(f"training reward shaped ({cfg.env.reward_shaping}); evaluation uses standard rewards")
@@ -51,23 +70,40 @@ def run(cfg: Config, run_dir: Path | None = None, *, on_row=None, **kw) -> tuple
                "solved_threshold": ctx.spec.solved_threshold, "eval_episodes": cfg.eval.episodes,
                "paper_style_seed": cfg.eval.paper_style_seed, "arms": {}, "notes": notes}
     t0 = time.perf_counter()
-    buffers = {}
+    started_ray = False
+    if cfg.explorer.num_actors > 0:
+        from rrt_ray.harness.distributed import ensure_ray  # Ray only when asked for
+
+        started_ray = ensure_ray()
     try:
         for arm in cfg.run.arms:
+            if arm in finished:  # resumed: this arm finished before the interruption
+                summary["arms"][arm] = finished[arm]["summary"]
+                checkpoint.replay_rows(recorder, finished[arm]["rows"])
+                ctx.evaluator.env_steps = finished[arm]["eval_env_steps"]
+                print(f"[rrt-ray] {arm}: finished before the interruption (from the checkpoint)", file=sys.stderr)
+                continue
             runner = protocol.ARMS.get(arm)
             if arm == "rrt":
                 runner = protocol.run_rrt_paper if cfg.run.mode == "paper" else _online_runner()
             result = runner(ctx)
             summary["arms"][arm] = protocol.arm_summary(result, ctx.spec.solved_threshold)
-            buffers[arm] = result.extra.get("buffer")
+            _save_buffers(run_dir, {arm: result.extra.get("buffer")})
+            ckpt.finish_arm(arm, summary["arms"][arm], result.rows, ctx.evaluator.env_steps, RESTARTS.events)
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
                   f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
                   file=sys.stderr)
     finally:
         recorder.close()
+        if started_ray:
+            import ray
+
+            ray.shutdown()
     summary["eval_env_steps"] = ctx.evaluator.env_steps
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
-    _save_buffers(run_dir, buffers)
+    if cfg.explorer.num_actors > 0:
+        summary["explorer/restarts"] = RESTARTS.count
+        print(f"[rrt-ray] explorer actor restarts: {RESTARTS.count}", file=sys.stderr)
     write_summary(run_dir, summary)
     return run_dir, summary
 
@@ -81,7 +117,7 @@ def _online_runner():
 def _save_buffers(run_dir: Path, buffers: dict) -> None:
     """Each arm's training buffer (observations and actions) for coverage plots."""
     out = run_dir / "buffers"
-    out.mkdir(exist_ok=True)
+    out.mkdir(exist_ok=True)  # one file per arm, written as the arm finishes
     for arm, t in buffers.items():
         if t is None:
             continue

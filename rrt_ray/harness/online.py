@@ -1,0 +1,213 @@
+"""Online RRT-RL (the paper's §6 future work): the forest is guided by the learner as it learns.
+
+    warm-up   W random-walk steps into the buffer (explorer.warmup_steps, counted), learnt on
+    loop      merge every batch that has arrived, each transition exactly once; its actor grows the next
+              learn explorer.updates_per_sample updates per collected transition (the rest at the end)
+              publish (version, weights) every explorer.sync_every updates: the forests re-embed
+              evaluate every learner.eval_every updates; checkpoint after it
+The env-step budget is warm-up + tree.n_samples; no separately trained guide, nothing uncounted.
+Inline (num_actors 0) the same loop grows one chunk at a time in the driver.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rrt_ray.buffer import UniformReplay
+from rrt_ray.harness import checkpoint as ckpt
+from rrt_ray.harness.collect import RESTARTS, InlinePool, make_pool, worker_factory
+from rrt_ray.harness.protocol import ArmResult, Context, merge_stats
+from rrt_ray.types import Transitions
+
+ARM = "rrt"
+
+
+class Feed:
+    """Batches of new transitions until `budget` have been collected.
+
+    Ray: one grow in flight per actor, taken as they arrive (no lockstep) and refilled at once, so
+    actors grow their next chunk while the learner trains. Inline: one chunk per call, in the driver.
+    """
+
+    def __init__(self, pool, budget: int, chunk: int, received: int = 0):
+        self.pool, self.budget, self.chunk, self.received = pool, budget, chunk, received
+        self.remote = hasattr(pool, "submit")
+
+    @property
+    def collecting(self) -> bool:
+        return self.received < self.budget
+
+    def _left(self) -> int:
+        return self.budget - self.received - (self.pool.pending() if self.remote else 0)
+
+    def _refill(self) -> None:
+        for i in self.pool.live:
+            k = min(self.chunk, self._left())
+            if k > 0 and not self.pool.pending(i):
+                self.pool.submit(i, k)
+
+    def take(self) -> list[Transitions]:
+        """At least one batch while collecting (blocks for it); [] once the budget is spent."""
+        if not self.remote:
+            k = min(self.chunk, self._left())
+            got = [self.pool.grow(k)] if k > 0 else []
+            self.received += sum(len(t) for t in got)
+            return got
+        self._refill()
+        got = [t for _, t in self.pool.ready()] if self.pool.pending() else []
+        self.received += sum(len(t) for t in got)
+        self._refill()
+        return got
+
+    def drain(self) -> list[Transitions]:
+        """Everything in flight, refilling nothing: forests then hold exactly what was merged."""
+        got = []
+        while self.remote and self.pool.pending():
+            got += [t for _, t in self.pool.ready()]
+        self.received += sum(len(t) for t in got)
+        return got
+
+
+class Lag:
+    """Staleness: learner version minus the version each merged transition was collected with."""
+
+    def __init__(self, hist: dict | None = None):
+        self.hist = {int(k): int(v) for k, v in (hist or {}).items()}  # lag -> count
+        self.window: list[np.ndarray] = []
+
+    def add(self, learner_version: int, t: Transitions) -> None:
+        lag = learner_version - t.weights_version.astype(np.int64)
+        self.window.append(lag)
+        values, counts = np.unique(lag, return_counts=True)
+        for v, c in zip(values.tolist(), counts.tolist()):
+            self.hist[v] = self.hist.get(v, 0) + c
+
+    def recent(self) -> dict[str, float]:
+        """Mean and max over the transitions merged since the last call."""
+        lag = np.concatenate(self.window) if self.window else np.zeros(0)
+        self.window = []
+        return {"explorer/weights_lag_mean": float(lag.mean()) if lag.size else 0.0,
+                "explorer/weights_lag_max": float(lag.max()) if lag.size else 0.0}
+
+    def summary(self) -> dict[str, float]:
+        if not self.hist:
+            return {}
+        lags = np.array(sorted(self.hist))
+        counts = np.array([self.hist[v] for v in lags])
+        cdf = np.cumsum(counts) / counts.sum()
+        return {"explorer/weights_lag_mean": float((lags * counts).sum() / counts.sum()),
+                "explorer/weights_lag_p95": float(lags[np.searchsorted(cdf, 0.95)]),
+                "explorer/weights_lag_max": float(lags.max())}
+
+
+@dataclass
+class _State:
+    """Everything the loop carries from one iteration to the next (and what a checkpoint holds)."""
+
+    learner: object
+    buffer: UniformReplay
+    rng: np.random.Generator
+    published: tuple  # (version, weights) the explorers hold
+    rows: list
+    lag: Lag
+    t0: float
+    received: int = 0  # tree transitions merged
+    workers: list | None = None  # each explorer's checkpointed state, when resuming
+    restarts: list = field(default_factory=list)
+
+
+def run_rrt_online(ctx: Context) -> ArmResult:
+    cfg, e, U = ctx.cfg, ctx.cfg.explorer, ctx.cfg.learner.updates
+    saved = ctx.checkpoint.load_loop(ARM) if ctx.checkpoint is not None else None
+    s = _start(ctx) if saved is None else _restore(ctx, saved)
+    pool = make_pool("rrt", cfg, ctx.seeds.workers(ctx.seeds.tree, ctx.n_workers), weights=s.published[1],
+                     version=s.published[0], goal_on_termination=ctx.spec.goal_on_termination)
+    if s.workers is not None:
+        ckpt.restore_pool(pool, s.workers, s.restarts)
+    feed = Feed(pool, cfg.tree.n_samples, e.grow_chunk, s.received)
+    with ctx.bar(cfg.tree.n_samples, "rrt:online env steps") as bar:
+        bar.update(s.received)
+        while feed.collecting or s.learner.updates < U:
+            # 1. merge what the explorers sent: every transition once, staleness logged
+            _merge(s, feed.take(), bar)
+            # 2. learn at the configured ratio (3. publish, evaluate); after the budget, the rest
+            due = min(U, int(e.updates_per_sample * len(s.buffer))) if feed.collecting else U
+            evaluated = _learn(ctx, s, pool, due)
+            # 4. checkpoint at a loop boundary, so a resumed run continues exactly from here
+            if evaluated and ctx.checkpoint is not None:
+                _merge(s, feed.drain(), bar)  # forests now hold exactly what the buffer holds
+                s.received = feed.received
+                ckpt.save_online(ctx, ARM, learner=s.learner, buffer=s.buffer, rng=s.rng, published=s.published,
+                                 pool=pool, received=s.received, lag=s.lag, rows=s.rows, t0=s.t0)
+    stats, restarts = pool.stats(), getattr(pool, "restarts", 0)
+    pool.close()
+    warm = e.warmup_steps
+    return ArmResult(rows=s.rows, env_steps_by_phase={"warmup": warm, "tree": len(s.buffer) - warm},
+                     updates=s.learner.updates, wall_s=time.perf_counter() - s.t0,
+                     extra={"tree": merge_stats(stats), "explorer": {**s.lag.summary(), "explorer/restarts": restarts},
+                            "buffer": s.buffer.contents()})
+
+
+def _merge(s: _State, batches: list[Transitions], bar) -> None:
+    for t in batches:
+        s.lag.add(s.learner.version, t)
+        s.buffer.add(t)
+        bar.update(len(t))
+
+
+def _learn(ctx: Context, s: _State, pool, due: int) -> bool:
+    """Updates up to `due`: publish every sync_every, evaluate every eval_every. True if it evaluated."""
+    e, lc = ctx.cfg.explorer, ctx.cfg.learner
+    evaluated = False
+    while s.learner.updates < due:
+        metrics = s.learner.update(s.buffer.sample(lc.batch_size, s.rng))
+        if s.learner.updates % e.sync_every == 0:
+            s.published = s.learner.get_weights()
+            if pool is not None:  # one ray.put; every actor re-embeds its forest with the new Q
+                pool.set_weights(*s.published)
+        if s.learner.updates % lc.eval_every == 0 or s.learner.updates == lc.updates:
+            s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, {**metrics, **s.lag.recent()}))
+            evaluated = True
+    return evaluated
+
+
+def _start(ctx: Context) -> _State:
+    """A fresh learner, the warm-up's W random-walk steps (counted), and the updates they are due."""
+    cfg, e = ctx.cfg, ctx.cfg.explorer
+    learner = ctx.new_learner()
+    s = _State(learner=learner, buffer=UniformReplay(e.warmup_steps + cfg.tree.n_samples, ctx.obs_dim),
+               rng=np.random.default_rng(ctx.seeds.minibatch), published=learner.get_weights(), rows=[],
+               lag=Lag(), t0=time.perf_counter())
+    s.rows.append(ctx.evaluate(ARM, "online", learner, 0, s.t0))
+    if e.warmup_steps:
+        # in the driver whatever the mode: milliseconds here, seconds to start a pool of actors
+        walker = InlinePool([worker_factory("random", cfg, ctx.seeds.guide_pool)])
+        s.buffer.add(walker.grow(e.warmup_steps))
+        # learn on the warm-up first, so the forest starts from a Q that has seen data
+        _learn(ctx, s, None, min(cfg.learner.updates, int(e.updates_per_sample * len(s.buffer))))
+    return s
+
+
+def _restore(ctx: Context, saved: dict) -> _State:
+    cfg = ctx.cfg
+    learner = ctx.new_learner()
+    learner.restore(saved["learner"].tobytes())
+    buffer = UniformReplay(cfg.explorer.warmup_steps + cfg.tree.n_samples, ctx.obs_dim)
+    buffer.load_state_dict(saved["buffer"])
+    rng = np.random.default_rng(ctx.seeds.minibatch)
+    rng.bit_generator.state = saved["rng"]
+    s = _State(learner=learner, buffer=buffer, rng=rng, rows=saved["rows"], lag=Lag(saved["lag_hist"]),
+               published=(saved["published"]["version"], saved["published"]["weights"]),
+               t0=time.perf_counter() - saved["wall_s"], received=saved["received"], workers=saved["workers"],
+               restarts=saved["restarts"])
+    if ctx.recorder is not None:  # the resumed run's CSV was cut back to the finished arms
+        ckpt.replay_rows(ctx.recorder, s.rows)
+    ctx.evaluator.env_steps = saved["eval_env_steps"]
+    RESTARTS.events[:] = saved["restart_events"]
+    print(f"[rrt-ray] {ARM}: resuming the online loop from its checkpoint at update {learner.updates}, "
+          f"{len(buffer):,} env steps", file=sys.stderr)
+    return s

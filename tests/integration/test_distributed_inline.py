@@ -1,0 +1,139 @@
+"""The distributed layer's Ray-free parts: checkpoint files, online mode inline, resume (deterministic)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrt_ray.config import build_config
+from rrt_ray.harness import checkpoint
+from rrt_ray.harness.distributed import restart_seed
+from rrt_ray.harness.run import run
+
+REPO = Path(__file__).resolve().parents[2]
+
+TINY_ONLINE = {
+    "run.arms": ["rrt"], "run.mode": "online", "run.progress": False, "network.hidden": [32, 32],
+    "learner.batch_size": 32, "learner.updates": 300, "learner.eval_every": 100, "learner.gamma": 0.99,
+    "tree.n_samples": 600, "tree.temperature": 20.0, "explorer.grow_chunk": 50, "explorer.warmup_steps": 100,
+    "explorer.sync_every": 20, "explorer.updates_per_sample": 0.5, "eval.episodes": 5,
+}
+
+
+class Interrupt(Exception):
+    pass
+
+
+def interrupt_at(n_rows: int):
+    seen = []
+
+    def on_row(row):
+        seen.append(row)
+        if len(seen) == n_rows:
+            raise Interrupt  # as if the process died right after this evaluation
+
+    return on_row
+
+
+def load_buffer(run_dir: Path) -> dict[str, np.ndarray]:
+    with np.load(run_dir / "buffers" / "rrt.npz", allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_pack_round_trip_without_pickle(tmp_path):
+    rng = np.random.default_rng(3)
+    rng.random(5)
+    tree = {"forest": {"state": np.arange(6.0).reshape(3, 2), "n_roots": np.array(1)},
+            "rng": rng.bit_generator.state, "active": [[4, 2], [7, 1]], "none": None, 3: "int key",
+            "rows": [{"eval/return_mean": 9.5, "phase": "online"}]}
+    path = tmp_path / "x.npz"
+    checkpoint.save_tree(path, tree)
+    back = checkpoint.load_tree(path)
+    np.testing.assert_array_equal(back["forest"]["state"], tree["forest"]["state"])
+    assert back["active"] == [[4, 2], [7, 1]] and back["none"] is None and back["3"] == "int key"
+    restored = np.random.default_rng()
+    restored.bit_generator.state = back["rng"]
+    assert restored.random() == rng.random()
+    assert not list(tmp_path.glob("*.tmp"))  # written through a temporary file, then renamed
+
+
+def test_restart_seeds_are_deterministic_and_distinct():
+    seed = np.random.SeedSequence(7).spawn(2)[1]
+    draws = [np.random.default_rng(restart_seed(seed, k)).integers(1 << 62) for k in range(3)]
+    again = [np.random.default_rng(restart_seed(seed, k)).integers(1 << 62) for k in range(3)]
+    assert draws == again and len(set(draws)) == 3
+    assert restart_seed(seed, 0) is seed  # the first life keeps the seed spawned from the run seed
+
+
+def test_online_inline_counts_every_step(tmp_path):
+    cfg = build_config({}, TINY_ONLINE)
+    _, summary = run(cfg, tmp_path / "run")
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps"] == 700 and arm["env_steps_by_phase"] == {"warmup": 100, "tree": 600}
+    assert arm["updates"] == 300
+    assert arm["tree"]["tree/transitions"] == 600 and arm["tree"]["tree/reembeds"] >= (300 - 50) // 20  # syncs after the warm-up updates
+    assert arm["explorer"]["explorer/weights_lag_max"] >= 0 and "explorer/restarts" in arm["explorer"]
+    assert len(load_buffer(tmp_path / "run")["action"]) == 700
+
+
+def test_resume_inline_gives_the_uninterrupted_buffer(tmp_path, capsys):
+    cfg = build_config({}, TINY_ONLINE)
+    run(cfg, tmp_path / "full")
+    with pytest.raises(Interrupt):
+        run(cfg, tmp_path / "cut", on_row=interrupt_at(3))  # dies after the 2nd post-start evaluation
+    assert (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()
+    _, summary = run(cfg, None, resume=tmp_path / "cut")
+    assert "resuming the online loop from its checkpoint at update 100" in capsys.readouterr().err
+    full, resumed = load_buffer(tmp_path / "full"), load_buffer(tmp_path / "cut")
+    for key in full:
+        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+    csv_full = (tmp_path / "full" / "evaluations.csv").read_text().splitlines()
+    csv_cut = (tmp_path / "cut" / "evaluations.csv").read_text().splitlines()
+    strip = lambda lines: [",".join(c for i, c in enumerate(l.split(",")) if i != 4) for l in lines]  # noqa: E731
+    assert strip(csv_full) == strip(csv_cut)  # same rows, once each (wall_s column aside)
+    assert not (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()  # the arm finished
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    cfg = build_config({}, TINY_ONLINE)
+    with pytest.raises(Interrupt):
+        run(cfg, tmp_path / "cut", on_row=interrupt_at(2))
+    other = build_config({}, {**TINY_ONLINE, "learner.lr": 3.0e-4})
+    with pytest.raises(Exception, match="learner.lr"):
+        run(other, None, resume=tmp_path / "cut")
+
+
+def test_cli_resume_after_sigkill(tmp_path):
+    """The real thing: `rrt-ray run` killed with SIGKILL mid-run, then `rrt-ray run --resume DIR`."""
+    cfg_path = tmp_path / "online.yaml"
+    overrides = {**TINY_ONLINE, "learner.updates": 1200, "tree.n_samples": 1200, "learner.eval_every": 100}
+    cfg = build_config({}, overrides)
+    cfg_path.write_text(cfg.to_yaml())
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    out = tmp_path / "cut"
+    cli = [sys.executable, "-m", "rrt_ray", "run"]
+    proc = subprocess.Popen([*cli, str(cfg_path), "--out", str(out)], cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ckpt = out / "checkpoint" / "rrt.npz"
+    deadline = time.time() + 120
+    while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    if proc.poll() is not None:
+        pytest.fail(f"run ended before its first checkpoint: {proc.stderr.read().decode()[-2000:]}")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = subprocess.run([*cli, "--resume", str(out)], cwd=REPO, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "resuming the online loop" in done.stderr
+    run(cfg, tmp_path / "full")
+    full, resumed = load_buffer(tmp_path / "full"), load_buffer(out)
+    for key in full:
+        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
