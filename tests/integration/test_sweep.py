@@ -1,0 +1,46 @@
+"""A tiny sweep with every arm through Tune on a real 2-CPU Ray, then `rrt-ray report` on it."""
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from rrt_ray.harness import report
+from rrt_ray.harness.tune import REPORT_KEYS, sweep
+
+ROOT = Path(__file__).resolve().parents[2]
+ALL_ARMS = ["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
+
+
+@pytest.mark.ray
+def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
+    sweep_file = tmp_path / "all_arms.yaml"
+    sweep_file.write_text(
+        f"base: {ROOT / 'configs/cartpole_quick.yaml'}\n"
+        + f"arms: {json.dumps(ALL_ARMS)}\nseeds: [0]\ngrid: {{tree.rollout_k: [5]}}\n"
+        + "set: {learner.updates: 30, learner.eval_every: 15, learner.batch_size: 32, guide.pool_size: 300,"
+          " tree.n_samples: 120, eval.episodes: 3, network.hidden: [32], explorer.warmup_steps: 20}\n")
+    experiment, grid, errors = sweep(str(sweep_file), out_dir=str(tmp_path / "out"))
+    assert errors == []
+    assert len(grid) == len(ALL_ARMS)
+
+    # every arm reports the same metric keys to Tune
+    keys = {}
+    for result in grid:
+        df = result.metrics_dataframe
+        keys[result.config["trial"]["arm"]] = {c for c in df.columns if c in REPORT_KEYS or c.startswith("eval/")}
+    assert all(k == keys["rrt"] for k in keys.values()), keys
+    assert {"eval/return_mean", "env_steps", "updates"} <= keys["rrt"]
+
+    # each trial left an ordinary run folder; the report reads them all
+    summaries = sorted(experiment.glob("*/run/summary.json"))
+    assert len(summaries) == len(ALL_ARMS)
+    out = report.main(experiment)
+    table = pd.read_csv(out / "report.csv")
+    assert set(table["arm"]) == {"rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"}  # rrt_online is rrt, mode online
+    assert "run.mode" in table.columns
+    pngs = list(out.glob("*.png"))
+    assert any(p.name.startswith("convergence_CartPole-v1") for p in pngs)
+    assert any(p.name.startswith("coverage_CartPole-v1") for p in pngs)
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
