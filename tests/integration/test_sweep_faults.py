@@ -1,0 +1,110 @@
+"""Trial faults: a trial whose process dies resumes from its last Tune checkpoint with the same totals;
+an interrupted sweep continues with `rrt-ray sweep --resume`. Each sweep runs as a real CLI process with
+its own local Ray, which the test ends by process group (never `ray stop`)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ("learner.updates: 120, learner.eval_every: 10, learner.batch_size: 32, guide.pool_size: 200,"
+        " tree.n_samples: 300, eval.episodes: 3, network.hidden: [32], explorer.warmup_steps: 50,"
+        " explorer.grow_chunk: 10")
+LONGER = TINY.replace("learner.updates: 120", "learner.updates: 1500").replace("tree.n_samples: 300", "tree.n_samples: 1450")
+
+
+def start_sweep(sweep_file: Path, out: Path, *extra: str) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    return subprocess.Popen([sys.executable, "-m", "rrt_ray", "sweep", str(sweep_file), "--out", str(out),
+                             "--no-report", *extra], cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str]:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    finally:
+        try:  # whatever the sweep's Ray left in its process group
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return proc.returncode, out
+
+
+def wait_for(predicate, timeout: float, proc: subprocess.Popen):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        value = predicate()
+        if value:
+            return value
+        assert proc.poll() is None, proc.stdout.read()[-3000:]
+        time.sleep(0.5)
+    raise AssertionError("timed out")
+
+
+def last_result(trial_dir: Path) -> dict | None:
+    lines = (trial_dir / "result.json").read_text().strip().splitlines() if (trial_dir / "result.json").exists() else []
+    return json.loads(lines[-1]) if lines else None
+
+
+@pytest.mark.ray
+def test_killed_trial_resumes_from_its_tune_checkpoint_with_the_same_totals(tmp_path):
+    sweep_file = tmp_path / "online.yaml"
+    sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_online.yaml'}\narms: [rrt_online]\nseeds: [0]\n"
+                          f"set: {{{LONGER}}}\nmax_failures: 2\n")
+    out = tmp_path / "out"
+    proc = start_sweep(sweep_file, out)
+
+    def checkpointed_trial():
+        for trial in (out / "online").glob("*_arm=*"):
+            result = last_result(trial)
+            if result and result.get("updates", 0) >= 100 and list(trial.glob("checkpoint_*")):
+                return trial, result
+        return None
+
+    trial, result = wait_for(checkpointed_trial, 240, proc)
+    os.kill(result["pid"], signal.SIGKILL)  # the trial's worker process dies mid-run
+    code, log = finish(proc, 300)
+    assert code == 0, log[-3000:]
+    assert (trial / "error.txt").exists(), log[-3000:]  # Tune saw the failure...
+    summary = json.loads((trial / "run" / "summary.json").read_text())  # ...and the retry finished it
+
+    direct = tmp_path / "direct"
+    overrides = ["run.mode=online", "run.arms=[rrt]", "run.seed=0", *[f"{kv.split(':')[0].strip()}={kv.split(':', 1)[1].strip()}"
+                                                                      for kv in LONGER.split(", ")]]
+    cmd = [sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_online.yaml"), "--out", str(direct)]
+    for o in overrides:
+        cmd += ["--set", o]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, timeout=300)
+    want = json.loads((direct / "summary.json").read_text())["arms"]["rrt"]
+    got = summary["arms"]["rrt"]
+    for key in ("env_steps", "env_steps_by_phase", "updates"):
+        assert got[key] == want[key], key
+
+
+@pytest.mark.ray
+def test_interrupted_sweep_continues_with_resume(tmp_path):
+    sweep_file = tmp_path / "three.yaml"
+    sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_quick.yaml'}\nname: three\narms: [fixed_buffer]\n"
+                          f"seeds: [0, 1, 2]\nset: {{{TINY}}}\n")
+    out = tmp_path / "out"
+    proc = start_sweep(sweep_file, out)
+    first = wait_for(lambda: sorted((out / "three").glob("*/run/summary.json")), 240, proc)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C: Tune saves the experiment state and stops
+    finish(proc, 120)
+    done_before = {p: p.stat().st_mtime for p in sorted((out / "three").glob("*/run/summary.json"))}
+    assert 1 <= len(done_before) < 3 or len(first) == 3
+
+    code, log = finish(start_sweep(sweep_file, out, "--resume"), 300)
+    assert code == 0, log[-3000:]
+    summaries = sorted((out / "three").glob("*/run/summary.json"))
+    assert len(summaries) == 3
+    for path, mtime in done_before.items():
+        assert path.stat().st_mtime == mtime  # finished trials were not run again
+    assert sorted(json.loads(p.read_text())["seed"] for p in summaries) == [0, 1, 2]
