@@ -27,6 +27,7 @@ to any process still carrying its temp root on its command line. It never runs
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import random
 import secrets
@@ -175,6 +176,19 @@ def _http_ok(url: str, headers: Mapping[str, str], timeout: float = 2.0) -> bool
     req = urllib.request.Request(url, headers=dict(headers))
     try:
         with urllib.request.urlopen(req, timeout=timeout) as resp:
+            return 200 <= resp.status < 300
+    except (urllib.error.URLError, OSError, ValueError):
+        return False
+
+
+def _job_agent_ready(url: str, headers: Mapping[str, str]) -> bool:
+    """The job server answers before a node's job agent is up ("No available agent to submit job");
+    a no-op submission is accepted only once one is."""
+    body = json.dumps({"entrypoint": "true", "submission_id": f"agent-probe-{time.time_ns()}"}).encode()
+    req = urllib.request.Request(f"{url}/api/jobs/", data=body, method="POST",
+                                 headers={**dict(headers), "Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
             return 200 <= resp.status < 300
     except (urllib.error.URLError, OSError, ValueError):
         return False
@@ -345,8 +359,10 @@ def ray_head(
                 )
             # /api/version is served by the dashboard head; /api/jobs/ by its job
             # module, which is what `ray job submit` talks to.
-            if _http_ok(f"{head.dashboard_url}/api/version", headers) and _http_ok(
-                f"{head.dashboard_url}/api/jobs/", headers
+            if (
+                _http_ok(f"{head.dashboard_url}/api/version", headers)
+                and _http_ok(f"{head.dashboard_url}/api/jobs/", headers)
+                and _job_agent_ready(head.dashboard_url, headers)
             ):
                 break
             if time.monotonic() > deadline:
