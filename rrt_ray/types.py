@@ -16,6 +16,8 @@ class Transitions:
     terminated: np.ndarray  # (n,) bool: a true end, no bootstrap
     truncated: np.ndarray  # (n,) bool: the time limit, bootstraps
     weights_version: np.ndarray  # (n,) int32: Q-weights version the sample was collected with
+    node: np.ndarray  # (n,) int64: id of the state the transition reaches (unique per collector)
+    parent: np.ndarray  # (n,) int64: id of the state it starts from; edges form a forest (tree returns)
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -30,6 +32,8 @@ class Transitions:
             terminated=np.zeros(0, bool),
             truncated=np.zeros(0, bool),
             weights_version=np.zeros(0, np.int32),
+            node=np.zeros(0, np.int64),
+            parent=np.zeros(0, np.int64),
         )
 
     @classmethod

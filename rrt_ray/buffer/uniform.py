@@ -6,7 +6,7 @@ import numpy as np
 
 from rrt_ray.types import Transitions
 
-_FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "weights_version")
+_FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "weights_version", "node", "parent")
 
 
 class UniformReplay:
@@ -20,6 +20,8 @@ class UniformReplay:
         self.terminated = np.zeros(capacity, bool)
         self.truncated = np.zeros(capacity, bool)
         self.weights_version = np.zeros(capacity, np.int32)
+        self.node = np.zeros(capacity, np.int64)
+        self.parent = np.zeros(capacity, np.int64)
         self.size = 0
         self.cursor = 0
         self.added = 0  # every transition ever added, overwritten ones included
@@ -47,7 +49,9 @@ class UniformReplay:
         if self.size == 0:
             raise ValueError("cannot sample from an empty buffer")
         idx = rng.integers(0, self.size, size=batch_size)
-        return {f: getattr(self, f)[idx] for f in _FIELDS}
+        batch = {f: getattr(self, f)[idx] for f in _FIELDS}
+        batch["index"] = idx  # slot numbers, for per-slot targets kept beside the buffer (tree returns)
+        return batch
 
     def contents(self) -> Transitions:
         """The stored transitions, oldest first."""

@@ -29,6 +29,11 @@ class _EpisodeCollector:
         self.episodes = 0
         self.episode_returns: list[float] = []
         self._return = 0.0
+        # state ids: a random 31-bit namespace per collector, a running count below it
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self._id_base = (int(ss.generate_state(1, np.uint32)[0]) >> 1) << 32
+        self._ids = 0
+        self._state_id = 0
 
     def set_weights(self, version: int, weights: Weights) -> None:
         self.version = int(version)
@@ -45,14 +50,19 @@ class _EpisodeCollector:
         reward = np.zeros(n, np.float32)
         term = np.zeros(n, bool)
         trunc = np.zeros(n, bool)
+        node = np.zeros(n, np.int64)
+        parent = np.zeros(n, np.int64)
         for i in range(n):
             if self._state is None:
                 self._state, self._obs = env.reset(int(self.rng.integers(0, self.reset_seed_limit)))
                 self._elapsed, self._return = 0, 0.0
+                self._state_id, self._ids = self._ids, self._ids + 1
             a = self._act()
             res = env.step_from(self._state, self._elapsed, a)
             obs[i], action[i], reward[i], next_obs[i] = self._obs, a, res.reward, res.obs
             term[i], trunc[i] = res.terminated, res.truncated
+            parent[i], node[i] = self._id_base + self._state_id, self._id_base + self._ids
+            self._state_id, self._ids = self._ids, self._ids + 1
             self._return += res.reward
             self._state, self._obs, self._elapsed = res.state, res.obs, self._elapsed + 1
             if res.terminated or res.truncated:
@@ -60,7 +70,7 @@ class _EpisodeCollector:
                 self.episode_returns.append(self._return)
                 self._state = None
         self.env_steps += n
-        return Transitions(obs, action, reward, next_obs, term, trunc, np.full(n, self.version, np.int32))
+        return Transitions(obs, action, reward, next_obs, term, trunc, np.full(n, self.version, np.int32), node, parent)
 
     def stats(self) -> dict[str, float]:
         recent = self.episode_returns[-20:]
@@ -73,13 +83,14 @@ class _EpisodeCollector:
     def get_state(self) -> dict:
         return {"rng": self.rng.bit_generator.state, "state": self._state, "obs": self._obs,
                 "elapsed": self._elapsed, "env_steps": self.env_steps, "episodes": self.episodes,
-                "returns": list(self.episode_returns), "ret": self._return}
+                "returns": list(self.episode_returns), "ret": self._return, "ids": (self._ids, self._state_id)}
 
     def set_state(self, s: dict) -> None:
         self.rng.bit_generator.state = s["rng"]
         self._state, self._obs, self._elapsed = s["state"], s["obs"], s["elapsed"]
         self.env_steps, self.episodes = s["env_steps"], s["episodes"]
         self.episode_returns, self._return = list(s["returns"]), s["ret"]
+        self._ids, self._state_id = s["ids"]
 
 
 class RandomWalkCollector(_EpisodeCollector):

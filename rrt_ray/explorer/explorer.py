@@ -2,8 +2,10 @@
 
     while fewer than N transitions:
         target  <- a random state (or a point on the softmax simplex), embedded
-        nearest <- argmax over valid nodes of similarity(feature(node), target)
+        nearest <- argmax over valid nodes of similarity(feature(node), target), ties broken at random
         for K steps: take an untried action ~ softmax(Q/tau), add the child, stop at the episode's end
+                     (tree.expand = all: also try every other untried action from the same restored
+                      state, each a counted env step, then go on from the sampled action's child)
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ class Explorer:
                  activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
         self.env = make_env(env_cfg)
         self.cfg = tree_cfg
-        self.rng = np.random.default_rng(seed)
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self.rng = np.random.default_rng(ss)
         self.reset_seed_limit = reset_seed_limit  # evaluation seeds start here; training resets stay below
         self.goal_on_termination = goal_on_termination
         self.activation = activation
@@ -29,7 +32,11 @@ class Explorer:
         self._low, self._span = self.low.tolist(), (self.high - self.low).tolist()
         self.forest = Forest(state_dim=self.env.state_dim, obs_dim=self.env.obs_dim,
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
-                             capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1))
+                             capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
+                             score_dtype=tree_cfg.score_dtype,
+                             # node ids: a random 31-bit namespace per explorer (forests of several workers merge)
+                             id_base=(int(ss.generate_state(1, np.uint32)[0]) >> 1) << 32)
+        self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
         self.env_steps = 0
@@ -41,10 +48,13 @@ class Explorer:
             self._add_root()
 
     # -- weights -------------------------------------------------------------------------------
-    def set_weights(self, version: int, weights: Weights) -> None:
-        """Adopt new Q weights and re-embed the whole forest in one batched forward pass."""
+    def set_weights(self, version: int, weights: Weights | None) -> None:
+        """Adopt new Q weights and re-embed the whole forest in one batched forward pass.
+
+        `weights=None` means no guide: Q = 0, a uniform rollout policy (for euclidean_state forests).
+        """
         self.version = int(version)
-        self.q = NumpyQ(weights, self.activation)
+        self.q = NumpyQ(weights, self.activation) if weights is not None else _ZeroQ(self.env.n_actions)
         self._targets = self._targets[:0]
         if self.forest.n_nodes:
             q = self.q(self.forest.obs[: self.forest.n_nodes])
@@ -67,12 +77,29 @@ class Explorer:
             p = self.rng.dirichlet(np.ones(self.env.n_actions), size=n)
             self._targets = guidance.features("cosine_softmax_q", None, p, None)
             return
-        states = self.env.sample_states(n, self.rng)
+        if self.cfg.target == "reachable_box":
+            lo, hi = self._reachable_box()
+            states = self.rng.uniform(lo, hi, size=(n, self.env.state_dim))
+        else:
+            states = self.env.sample_states(n, self.rng)
         if self.cfg.metric == "euclidean_state":
             self._targets = self._features(None, None, states)
             return
         q = self.q(self.env.observe_many(states))
         self._targets = self._features(q, guidance.softmax(q, self.cfg.temperature), states)
+
+    def _reachable_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The forest's state bounding box, widened by tree.target_margin of the env bounds' span and
+        kept inside the env bounds: targets follow the region the forest can reach."""
+        lo, hi, seen = self._box
+        n = self.forest.n_nodes
+        if n > seen:
+            new = self.forest.state[seen:n]
+            lo = new.min(0) if seen == 0 else np.minimum(lo, new.min(0))
+            hi = new.max(0) if seen == 0 else np.maximum(hi, new.max(0))
+            self._box = (lo, hi, n)
+        margin = self.cfg.target_margin * (self.high - self.low)
+        return np.maximum(lo - margin, self.low), np.minimum(hi + margin, self.high)
 
     def _next_target(self) -> np.ndarray:
         if not len(self._targets):
@@ -89,7 +116,7 @@ class Explorer:
 
     # -- Algorithm 1 ---------------------------------------------------------------------------
     def _start_rollout(self) -> list[int]:
-        node = self.forest.nearest(self._next_target())
+        node = self.forest.nearest(self._next_target(), self.rng if self.cfg.tie_break == "random" else None)
         if node < 0:  # every node exhausted: the forest needs a fresh root
             self.extra_roots += 1
             node = self._add_root()
@@ -133,30 +160,40 @@ class Explorer:
                     forest.key[hidden] = saved
                 else:
                     active.append(self._start_rollout())
-            stepping = active[: n - made]
-            results = []
-            for rollout in stepping:
+            budget = n - made
+            results = []  # (rollout it advances or None, node, action, step result)
+            for rollout in active[:budget]:
                 node = rollout[0]
                 action = self._pick_action(node)
-                results.append((node, action, env.step_from(forest.state[node], int(forest.elapsed[node]), action)))
+                actions = [action]
+                if self.cfg.expand == "all":
+                    actions += [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
+                for a in actions[: budget - len(results)]:
+                    res = env.step_from(forest.state[node], int(forest.elapsed[node]), a)
+                    results.append((rollout if a == action else None, node, a, res))
+                if len(results) == budget:
+                    break
             if len(results) == 1:  # Algorithm 1's own path: scalar maths beats numpy on 3 numbers
-                res = results[0][2]
+                res = results[0][3]
                 p, f = guidance.embed_row(self.q(res.obs[None])[0].tolist(), res.state.tolist(),
                                           self.cfg.metric, self.cfg.temperature, self._low, self._span)
                 probs, feats = (p,), (f,)
             else:
-                obs = np.stack([r[2].obs for r in results])
-                states = np.stack([r[2].state for r in results])
+                obs = np.stack([r[3].obs for r in results])
+                states = np.stack([r[3].state for r in results])
                 q = self.q(obs)
                 probs = guidance.softmax(q, self.cfg.temperature)
                 feats = self._features(q, probs, states)
-            for j, (rollout, (node, action, res)) in enumerate(zip(stepping, results)):
-                rollout[0] = forest.add_child(node, action, res.state, res.obs, res.reward, res.terminated,
-                                              res.truncated, probs[j], feats[j], self.version)
+            for j, (rollout, node, action, res) in enumerate(results):
+                child = forest.add_child(node, action, res.state, res.obs, res.reward, res.terminated,
+                                         res.truncated, probs[j], feats[j], self.version)
+                if rollout is None:
+                    continue
+                rollout[0] = child
                 rollout[1] -= 1
                 if res.terminated or res.truncated:
                     rollout[1] = 0
-            made += len(stepping)
+            made += len(results)
             active[:] = [r for r in active if r[1] > 0]  # unfinished rollouts resume on the next grow()
         self.env_steps += n
         return forest.transitions(first)
@@ -172,7 +209,8 @@ class Explorer:
     def get_state(self) -> dict:
         return {"forest": self.forest.state_dict(), "rng": self.rng.bit_generator.state,
                 "active": [list(r) for r in self._active], "targets": self._targets.copy(), "env_steps": self.env_steps,
-                "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds)}
+                "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds),
+                "box": [self._box[0].copy(), self._box[1].copy(), self._box[2]]}
 
     def set_state(self, state: dict) -> None:
         self.forest.load_state_dict(state["forest"])
@@ -182,3 +220,16 @@ class Explorer:
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])
+        if "box" in state:
+            lo, hi, seen = state["box"]
+            self._box = (np.asarray(lo, np.float64), np.asarray(hi, np.float64), int(seen))
+
+
+class _ZeroQ:
+    """Q = 0 for every action: the rollout policy of a tree grown without a guide (uniform)."""
+
+    def __init__(self, n_actions: int):
+        self.n_actions = n_actions
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((len(obs), self.n_actions), np.float32)

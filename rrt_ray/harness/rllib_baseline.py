@@ -278,6 +278,7 @@ def replay_contents(buffer) -> Transitions:
     from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
     parts = []
+    ids = 0
     for ep in buffer.episodes:
         n = len(ep)
         if n == 0:
@@ -290,7 +291,9 @@ def replay_contents(buffer) -> Transitions:
         parts.append(Transitions(obs=obs[:-1], action=np.asarray(ep.get_actions(), np.int64).reshape(n),
                                  reward=np.asarray(ep.get_rewards(), np.float32).reshape(n), next_obs=obs[1:],
                                  terminated=last & ep.is_terminated, truncated=last & ep.is_truncated,
-                                 weights_version=version))
+                                 weights_version=version, node=np.arange(ids + 1, ids + n + 1),
+                                 parent=np.arange(ids, ids + n)))
+        ids += n + 1
     return Transitions.concatenate(parts) if parts else Transitions.empty(0)
 
 

@@ -17,10 +17,12 @@ _GROWN = ("state", "obs", "probs", "key", "parent", "action", "reward", "termina
 
 
 class Forest:
-    def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024):
+    def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024,
+                 score_dtype: str = "float32", id_base: int = 0):
         if metric not in guidance.METRICS:
             raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(guidance.METRICS)}")
         self.metric = metric
+        self.id_base = int(id_base)  # node ids in exported transitions: id_base + node index
         self.n_actions = n_actions
         self.feat_dim = guidance.feature_dim(metric, n_actions, state_dim)
         self.scale, self._sq_bias = guidance.score_params(metric)
@@ -29,7 +31,7 @@ class Forest:
         self.obs = np.zeros((cap, obs_dim), np.float32)
         self.probs = np.zeros((cap, n_actions), np.float32)  # softmax(Q/tau): rollout policy
         # search key = [feature, -bias]: score = key @ [scale * q, 1]
-        self.key = np.zeros((cap, self.feat_dim + 1), np.float32)
+        self.key = np.zeros((cap, self.feat_dim + 1), np.dtype(score_dtype))
         self.parent = np.full(cap, -1, np.int32)
         self.action = np.full(cap, -1, np.int16)
         self.reward = np.zeros(cap, np.float32)
@@ -42,8 +44,11 @@ class Forest:
         self.root = np.zeros(cap, np.int32)
         self.n_nodes = 0
         self.n_roots = 0
-        self._query = np.zeros(self.feat_dim + 1, np.float32)
+        self._query = np.zeros(self.feat_dim + 1, self.key.dtype)
         self._query[-1] = 1.0
+        self.searches = 0
+        self.tied_searches = 0  # searches whose best score was shared by several valid nodes
+        self.tie_size_sum = 0
 
     # -- growth ------------------------------------------------------------------------------
     @property
@@ -116,14 +121,28 @@ class Forest:
         n = self.n_nodes
         return ~(self.terminated[:n] | self.truncated[:n] | self.tried[:n].all(axis=1))
 
-    def nearest(self, target_feature: np.ndarray) -> int:
-        """Index of the valid node that maximises the metric's score against the target, or -1."""
+    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None) -> int:
+        """Index of the valid node that maximises the metric's score against the target, or -1.
+
+        Equal best scores are broken uniformly at random with `rng` (argmax alone would take the
+        oldest node, and saturated features tie often: the forest then grows oldest-node-first).
+        """
         q = self._query
         q[:-1] = target_feature
         q[:-1] *= self.scale
         scores = self.key[: self.n_nodes] @ q
         i = int(scores.argmax())
-        return i if scores[i] > -1e29 else -1
+        best = scores[i]
+        if best <= -1e29:
+            return -1
+        self.searches += 1
+        if rng is not None:
+            tied = np.flatnonzero(scores == best)
+            if tied.size > 1:
+                self.tied_searches += 1
+                self.tie_size_sum += tied.size
+                i = int(tied[rng.integers(tied.size)])
+        return i
 
     def untried_probs(self, i: int) -> np.ndarray:
         p = self.probs[i] * ~self.tried[i]
@@ -154,6 +173,8 @@ class Forest:
             terminated=self.terminated[idx].copy(),
             truncated=self.truncated[idx].copy(),
             weights_version=self.version[idx].copy(),
+            node=self.id_base + idx.astype(np.int64),
+            parent=self.id_base + par.astype(np.int64),
         )
 
     def stats(self, goal_on_termination: bool) -> dict[str, float]:
@@ -176,6 +197,8 @@ class Forest:
             "tree/goal_transitions": float(goal),
             "tree/winning_sample_ratio": goal / t if t else 0.0,
             "tree/valid_nodes": float(self.valid_mask().sum()),
+            "tree/tied_search_ratio": self.tied_searches / self.searches if self.searches else 0.0,
+            "tree/tie_size_mean": self.tie_size_sum / self.tied_searches if self.tied_searches else 0.0,
         }
 
     def nbytes(self) -> int:
@@ -184,6 +207,7 @@ class Forest:
     def state_dict(self) -> dict[str, np.ndarray]:
         d = {name: getattr(self, name)[: self.n_nodes].copy() for name in _GROWN}
         d["n_roots"] = np.array(self.n_roots)
+        d["search_counts"] = np.array([self.searches, self.tied_searches, self.tie_size_sum])
         return d
 
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
@@ -194,3 +218,5 @@ class Forest:
         for name in _GROWN:
             getattr(self, name)[:n] = d[name]
         self.n_nodes, self.n_roots = n, int(d["n_roots"])
+        if "search_counts" in d:
+            self.searches, self.tied_searches, self.tie_size_sum = (int(v) for v in d["search_counts"])

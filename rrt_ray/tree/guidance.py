@@ -1,7 +1,9 @@
 """How nodes and random targets are embedded for the nearest-node search (pure numpy).
 
 The search maximises  score(i) = scale * <f_i, q> - bias_i  over valid nodes, which covers
-  cosine_softmax_q : f = softmax(Q/tau) / |.|,  scale 1, bias 0            (the paper)
+  cosine_softmax_q : f = softmax(Q) / |.|,      scale 1, bias 0            (the paper)
+  cosine_log_softmax_q : f = log softmax(Q) / |.|, in float64: never saturates, so nodes whose
+                     softmax rounds to one-hot stay apart (the paper's cosine ties 70 % of searches)
   euclidean_q      : f = Q,                    scale 2, bias |f|^2        (argmin |f - q|)
   euclidean_state  : f = (s - low)/(high-low), scale 2, bias |f|^2        (classic RRT)
 Invalid nodes get f = 0 and a huge bias, so they can never win.
@@ -13,7 +15,8 @@ import math
 
 import numpy as np
 
-METRICS = ("cosine_softmax_q", "euclidean_q", "euclidean_state")
+METRICS = ("cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state")
+COSINE = ("cosine_softmax_q", "cosine_log_softmax_q")
 TARGETS = ("uniform_state", "simplex")
 INVALID_BIAS = np.float32(1e30)
 
@@ -47,6 +50,11 @@ def features(metric: str, q: np.ndarray | None, probs: np.ndarray | None, states
     if metric == "cosine_softmax_q":
         p = softmax(q) if q is not None else np.asarray(probs, np.float32)
         return p / np.sqrt((p * p).sum(axis=-1, keepdims=True))
+    if metric == "cosine_log_softmax_q":
+        z = np.asarray(q, np.float64)
+        z = z - z.max(axis=-1, keepdims=True)
+        z -= np.log(np.exp(z).sum(axis=-1, keepdims=True))
+        return z / np.sqrt((z * z).sum(axis=-1, keepdims=True))
     if metric == "euclidean_q":
         return np.asarray(q, np.float32)
     if metric == "euclidean_state":
@@ -66,6 +74,11 @@ def embed_row(q: list[float], state: list[float], metric: str, temperature: floa
             e = [math.exp(v - m) for v in q]
         norm = math.sqrt(sum(v * v for v in e))  # softmax's normaliser cancels in the unit vector
         return probs, [v / norm for v in e]
+    if metric == "cosine_log_softmax_q":
+        lse = math.log(sum(math.exp(v - m) for v in q))
+        z = [v - m - lse for v in q]
+        norm = math.sqrt(sum(v * v for v in z))
+        return probs, [v / norm for v in z]
     if metric == "euclidean_q":
         return probs, q
     return probs, [(s - lo) / sp for s, lo, sp in zip(state, low, span)]
@@ -73,7 +86,7 @@ def embed_row(q: list[float], state: list[float], metric: str, temperature: floa
 
 def score_params(metric: str) -> tuple[float, bool]:
     """(scale, uses_sq_norm_bias) for the unified score."""
-    return (1.0, False) if metric == "cosine_softmax_q" else (2.0, True)
+    return (1.0, False) if metric in COSINE else (2.0, True)
 
 
 def brute_force_nearest(metric: str, node_feats: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
@@ -83,6 +96,6 @@ def brute_force_nearest(metric: str, node_feats: np.ndarray, valid: np.ndarray, 
         return -1
     f = node_feats[idx].astype(np.float64)
     t = np.asarray(target, np.float64)
-    if metric == "cosine_softmax_q":
+    if metric in COSINE:
         return int(idx[np.argmax(cosine(f, t[None, :]))])
     return int(idx[np.argmin(((f - t) ** 2).sum(-1))])

@@ -50,7 +50,8 @@ def _t(n, start=0):
     a = np.arange(start, start + n)
     return Transitions(obs=a[:, None].astype(np.float32), action=a % 2, reward=a.astype(np.float32),
                        next_obs=a[:, None].astype(np.float32), terminated=np.zeros(n, bool),
-                       truncated=np.zeros(n, bool), weights_version=np.zeros(n, np.int32))
+                       truncated=np.zeros(n, bool), weights_version=np.zeros(n, np.int32),
+                       node=a + 1, parent=a)
 
 
 def test_buffer_fixed_and_circular(rng):

@@ -9,7 +9,7 @@ from rrt_ray.explorer import Explorer
 from rrt_ray.tree import Forest, guidance
 from tests.conftest import random_weights
 
-METRICS = ["cosine_softmax_q", "euclidean_q", "euclidean_state"]
+METRICS = ["cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state"]
 
 
 def make_explorer(env_id="MountainCar-v0", seed=0, **tree):
@@ -75,7 +75,7 @@ def test_nearest_equals_brute_force_argmax(metric, rng):
         assert valid[got]
         # ties aside, the same node; compare the scores to be robust to float32 ties
         if got != want:
-            if metric == "cosine_softmax_q":
+            if metric in guidance.COSINE:
                 assert guidance.cosine(feats[got], target) == pytest.approx(guidance.cosine(feats[want], target), abs=1e-6)
             else:
                 assert np.sum((feats[got] - target) ** 2) == pytest.approx(np.sum((feats[want] - target) ** 2), abs=1e-5)
@@ -118,9 +118,9 @@ def test_rollouts_are_at_most_k_steps():
     sizes = []
     nearest = ex.forest.nearest
 
-    def recording_nearest(target):
+    def recording_nearest(target, rng=None):
         sizes.append(ex.forest.n_nodes)
-        return nearest(target)
+        return nearest(target, rng)
 
     ex.forest.nearest = recording_nearest
     ex.grow(500)
@@ -171,3 +171,83 @@ def test_simplex_target_and_bytes_per_node():
     ex = make_explorer("MountainCar-v0", target="simplex", n_samples=2000)
     ex.grow(2000)
     assert ex.stats()["tree/bytes_per_node"] <= 300
+
+
+def test_ties_are_broken_uniformly_at_random():
+    """Identical features: every valid node is equally near; argmax alone would always take node 0."""
+    forest = Forest(state_dim=2, obs_dim=2, n_actions=2, metric="cosine_softmax_q")
+    p = np.array([1.0, 0.0], np.float32)  # a saturated softmax
+    forest.add_root(np.zeros(2), np.zeros(2, np.float32), p, p)
+    for i in range(1, 10):
+        forest.add_child(i - 1, 0, np.full(2, i), np.zeros(2, np.float32), -1.0, False, False, p, p, 0)
+    rng = np.random.default_rng(0)
+    picks = np.bincount([forest.nearest(p, rng) for _ in range(20_000)], minlength=10)
+    assert forest.valid_mask().all()
+    assert picks.min() > 0
+    # chi-square against uniform over 10 nodes, 9 degrees of freedom: 27.9 is the 0.999 quantile
+    expected = 20_000 / 10
+    assert ((picks - expected) ** 2 / expected).sum() < 27.9
+    assert forest.tied_searches == 20_000 and forest.tie_size_sum == 200_000
+    assert forest.nearest(p) == 0  # without an rng: the lowest index (the old behaviour)
+
+
+def test_log_softmax_features_keep_saturated_nodes_apart():
+    q = np.array([[0.0, 12.0], [0.0, 16.0]], np.float32)  # two nodes with a near-one-hot softmax
+    target = np.array([[0.0, 14.0]], np.float32)
+    for metric, dtype, tie in (("cosine_softmax_q", "float32", True), ("cosine_log_softmax_q", "float64", False)):
+        forest = Forest(state_dim=2, obs_dim=2, n_actions=2, metric=metric, score_dtype=dtype)
+        f = guidance.features(metric, q, None, None)
+        forest.add_root(np.zeros(2), np.zeros(2, np.float32), f[0], f[0])
+        forest.add_root(np.ones(2), np.zeros(2, np.float32), f[1], f[1])
+        t = guidance.features(metric, target, None, None)[0]
+        scores = forest.key[:2, :-1] @ t
+        assert bool(scores[0] == scores[1]) is tie
+    assert forest.nearest(t) == 1  # log-softmax in float64: 16 is nearer to 14 than 12 is
+
+
+def test_expand_all_tries_every_action_and_counts_each_step():
+    ex = make_explorer("MountainCar-v0", rollout_k=4, n_samples=600, expand="all")
+    t = ex.grow(600)
+    f = ex.forest
+    assert len(t) == 600 and ex.env_steps == 600 and f.n_transitions == 600
+    children = np.bincount(f.parent[: f.n_nodes][f.parent[: f.n_nodes] >= 0], minlength=f.n_nodes)
+    expanded = children > 0
+    # every expanded node tried all 3 actions, except possibly the one the budget cut short
+    assert (children[expanded] == 3).sum() >= expanded.sum() - 1
+    # each child is the env's own step from its parent's restored state
+    env = ex.env
+    for i in range(1, f.n_nodes, 37):
+        p = f.parent[i]
+        np.testing.assert_array_equal(env.step_from(f.state[p], int(f.elapsed[p]), int(f.action[i])).state, f.state[i])
+
+
+def test_expand_one_keeps_the_paper_single_action_per_step():
+    ex = make_explorer("MountainCar-v0", rollout_k=4, n_samples=300, expand="one")
+    ex.grow(300)
+    f = ex.forest
+    children = np.bincount(f.parent[: f.n_nodes][f.parent[: f.n_nodes] >= 0], minlength=f.n_nodes)
+    assert children.max() <= 3 and (children == 1).sum() > (children == 3).sum()
+
+
+def test_reachable_box_targets_follow_the_forest():
+    ex = make_explorer("CartPole-v1", n_samples=200, target="reachable_box", target_margin=0.05)
+    lo, hi = ex._reachable_box()
+    span = ex.high - ex.low
+    root = ex.forest.state[0]
+    np.testing.assert_allclose(lo, np.maximum(root - 0.05 * span, ex.low))
+    np.testing.assert_allclose(hi, np.minimum(root + 0.05 * span, ex.high))
+    ex.grow(200)
+    lo2, hi2 = ex._reachable_box()
+    s = ex.forest.state[: ex.forest.n_nodes]
+    np.testing.assert_allclose(lo2, np.maximum(s.min(0) - 0.05 * span, ex.low))
+    np.testing.assert_allclose(hi2, np.minimum(s.max(0) + 0.05 * span, ex.high))
+    assert (hi2 - lo2 < span)[[1, 3]].all()  # velocities: much narrower than the public code's ±10
+
+
+def test_transition_ids_link_children_to_parents():
+    ex = make_explorer("MountainCar-v0", n_samples=300, n_roots=3)
+    t = ex.grow(300)
+    ids = set(t.node.tolist())
+    assert len(ids) == 300
+    roots = {int(ex.forest.id_base + i) for i in np.flatnonzero(ex.forest.parent[: ex.forest.n_nodes] < 0)}
+    assert set(t.parent.tolist()) <= ids | roots
