@@ -78,13 +78,28 @@ class LearnerConfig(_Section):
     loss: Literal["mse", "huber"] = "mse"
     double_q: bool = False
     grad_clip: Optional[float] = Field(default=None, gt=0)
+    target: Literal["td", "tree_return", "td_tree_bound"] = "td"
+    """value target on fixed pools (rrt, fixed_buffer arms; the dqn arm's circular buffer stays td):
+    td (the paper); tree_return = the best discounted return found below each edge (deterministic envs only,
+    leaves bootstrapped from the target net); td_tree_bound = max(td, tree_return), optimality tightening"""
+    cql_weight: float = Field(default=0.0, ge=0)
+    """weight of a CQL(H) penalty, logsumexp Q - Q(s, a); 0 = off. Counters offline over-estimation"""
+    target_tau: Optional[float] = Field(default=None, gt=0, le=1)
+    """Polyak averaging of the target network every update; None = hard copy every target_update_every"""
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    """cosine: the learning rate decays to 0 over learner.updates"""
+    tree_return_every: int = Field(default=1, ge=1)
+    """recompute tree returns at most every this many updates (and whenever the target net changes)"""
+    clip_targets: bool = False
+    """clip TD targets to the return bounds the rewards allow (standard rewards only)"""
     eval_every: int = Field(default=100, ge=1)
     """evaluate the greedy policy every this many updates"""
 
 
 class GuideConfig(_Section):
-    pool_size: int = Field(default=5000, ge=1)
-    """random-walk transitions the guide DQN is trained on (counted in the rrt arm's env steps)"""
+    pool_size: int = Field(default=5000, ge=0)
+    """random-walk transitions the guide DQN is trained on (counted in the rrt arm's env steps);
+    0 = no guide: the tree grows with a uniform rollout policy (tree.metric euclidean_state only)"""
     updates: Optional[int] = Field(default=None, ge=1)
     """guide training updates; None = learner.updates"""
 
@@ -257,6 +272,15 @@ def _check_cross_fields(cfg: Config) -> None:
         lo >= hi for lo, hi in zip(cfg.env.state_low, cfg.env.state_high)
     ):
         raise ConfigError(f"env.state_low={cfg.env.state_low!r}: every bound must be below env.state_high")
+    if cfg.guide.pool_size == 0 and cfg.tree.metric != "euclidean_state":
+        raise ConfigError(f"guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state' "
+                          f"(got {cfg.tree.metric!r}; the Q metrics embed nodes with the guide's Q)")
+    if cfg.learner.target != "td" and cfg.run.mode == "online":
+        raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns are computed on fixed pools; "
+                          f"run.mode='online' (a growing buffer) allows only 'td'")
+    if cfg.learner.target != "td" and not spec.deterministic:
+        raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns need a deterministic env "
+                          f"and {cfg.env.id} is not registered as one (EnvSpec.deterministic)")
     if cfg.baselines.epsilon_end > cfg.baselines.epsilon_start:
         raise ConfigError(
             f"baselines.epsilon_end={cfg.baselines.epsilon_end}: must be <= baselines.epsilon_start={cfg.baselines.epsilon_start}"

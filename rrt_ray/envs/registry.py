@@ -19,6 +19,10 @@ class EnvSpec:
     """Gymnasium's "solved" mean return"""
     goal_on_termination: bool
     """True when termination means success (MountainCar, Acrobot), False when it means failure (CartPole)"""
+    deterministic: bool = False
+    """the same state and action always give the same next state and reward (tree returns need it)"""
+    reward_range: tuple[float, float] | None = None
+    """(lowest, highest) standard per-step reward; gives the learner's Q bounds"""
 
 
 _REGISTRY: dict[str, EnvSpec] = {}
@@ -29,9 +33,9 @@ def register(spec: EnvSpec) -> None:
     _REGISTRY[spec.id] = spec
 
 
-register(EnvSpec("CartPole-v1", CartPole, 4, 475.0, False))
-register(EnvSpec("Acrobot-v1", Acrobot, 4, -100.0, True))
-register(EnvSpec("MountainCar-v0", MountainCar, 2, -110.0, True))
+register(EnvSpec("CartPole-v1", CartPole, 4, 475.0, False, deterministic=True, reward_range=(1.0, 1.0)))
+register(EnvSpec("Acrobot-v1", Acrobot, 4, -100.0, True, deterministic=True, reward_range=(-1.0, 0.0)))
+register(EnvSpec("MountainCar-v0", MountainCar, 2, -110.0, True, deterministic=True, reward_range=(-1.0, -1.0)))
 
 
 def registered_ids() -> list[str]:
@@ -58,6 +62,7 @@ def get_spec(env_id: str) -> EnvSpec:
         probe.state_dim,
         float(getattr(probe.env, "solved_threshold", float("inf"))),
         bool(getattr(probe.env, "goal_on_termination", True)),
+        bool(getattr(probe.env, "deterministic", False)),
     )
     register(spec)
     return spec
@@ -72,3 +77,11 @@ def make_env(env_cfg) -> GymnasiumRestorable:
         state_low=env_cfg.state_low,
         state_high=env_cfg.state_high,
     )
+
+
+def q_bounds(spec: EnvSpec, gamma: float, reward_shaping: str) -> tuple[float, float] | None:
+    """Returns an episodic task's rewards allow: min(0, r_min)/(1-gamma) .. max(0, r_max)/(1-gamma)."""
+    if spec.reward_range is None or reward_shaping != "none" or gamma >= 1.0:
+        return None
+    lo, hi = spec.reward_range
+    return min(0.0, lo) / (1.0 - gamma), max(0.0, hi) / (1.0 - gamma)

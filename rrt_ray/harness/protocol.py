@@ -11,6 +11,7 @@ is scored by the one evaluator, and counts every env step of every phase.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -19,10 +20,12 @@ import torch
 
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.envs import get_spec, make_env
+from rrt_ray.envs.registry import q_bounds
 from rrt_ray.harness.collect import make_pool
 from rrt_ray.harness.evaluate import Evaluator
 from rrt_ray.harness.results import Recorder, updates_to_solve
 from rrt_ray.learner import DQNLearner
+from rrt_ray.learner.tree_backup import SubtreeReturns
 from rrt_ray.types import Transitions
 
 
@@ -70,10 +73,13 @@ class Context:
         self.progress = progress
         self.n_workers = max(cfg.explorer.num_actors, 1)
         self.checkpoint = None  # harness.checkpoint.RunCheckpoint, set by run(); online mode saves into it
+        self.q_bounds = q_bounds(self.spec, cfg.learner.gamma, cfg.env.reward_shaping)
+        self._warned_q: set[str] = set()
 
-    def new_learner(self) -> DQNLearner:
+    def new_learner(self, value_target: str | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
-                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init)
+                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init, q_bounds=self.q_bounds,
+                          value_target=value_target)
 
     def bar(self, total: int, desc: str):
         from tqdm.auto import tqdm
@@ -86,6 +92,13 @@ class Context:
                "wall_s": round(time.perf_counter() - t0, 3)}
         row.update(self.evaluator(learner.get_weights()[1]))
         row.update(metrics or {})
+        key = f"{arm}:{phase}"
+        if learner.q_bound_exceeded_at is not None and key not in self._warned_q:
+            self._warned_q.add(key)
+            lo, hi = self.q_bounds
+            print(f"[rrt-ray] warning: {key}: Q left the bounds the rewards allow [{lo:g}, {hi:g}] at update "
+                  f"{learner.q_bound_exceeded_at} (the learner over-extrapolates; see learner.cql_weight, "
+                  f"learner.clip_targets)", file=sys.stderr)
         if self.recorder is not None:
             self.recorder.log(row)
         return row
@@ -113,13 +126,23 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     """`updates` minibatch updates on a fixed pool, evaluated every learner.eval_every updates."""
     cfg = ctx.cfg.learner
     buffer = UniformReplay(len(data), ctx.obs_dim)
-    buffer.add(data)
+    buffer.add(data)  # a fixed pool: slot i holds data[i]
     rng = np.random.default_rng(ctx.seeds.minibatch)
     t0 = time.perf_counter()
+    # tree returns: recomputed whenever the target net (their leaves' bootstrap) changes
+    backup = None if learner.value_target == "td" else SubtreeReturns(
+        node=data.node, parent=data.parent, reward=data.reward, terminated=data.terminated, gamma=cfg.gamma)
+    resync = 1 if cfg.target_tau is not None else cfg.target_update_every
+    returns = None
     rows = [ctx.evaluate(arm, phase, learner, env_steps, t0)]
     with ctx.bar(updates, f"{arm}:{phase} updates") as bar:
         for u in range(1, updates + 1):
-            metrics = learner.update(buffer.sample(cfg.batch_size, rng))
+            batch = buffer.sample(cfg.batch_size, rng)
+            if backup is not None:
+                if returns is None or (u - 1) % max(resync, cfg.tree_return_every) == 0:
+                    returns = backup(learner.max_target_q(data.next_obs)).astype(np.float32)
+                batch["tree_return"] = returns[batch["index"]]
+            metrics = learner.update(batch)
             bar.update(1)
             if u % cfg.eval_every == 0 or u == updates:
                 rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
@@ -130,24 +153,29 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
 def run_rrt_paper(ctx: Context) -> ArmResult:
     cfg = ctx.cfg
     t0 = time.perf_counter()
-    # (a) the guide: a DQN trained on a random-walk pool
-    pool, _ = collect(ctx, "random", ctx.seeds.guide_pool, cfg.guide.pool_size, "rrt:guide pool")
-    guide = ctx.new_learner()
-    guide_rows = train_offline(ctx, "rrt", "guide", guide, pool, cfg.guide.updates or cfg.learner.updates,
-                               env_steps=len(pool))
+    phases: dict[str, int] = {}
+    extra: dict = {}
+    version, weights = 0, None  # guide.pool_size 0: no guide, a uniform rollout policy (euclidean_state)
+    if cfg.guide.pool_size > 0:
+        # (a) the guide: a DQN trained on a random-walk pool
+        pool, _ = collect(ctx, "random", ctx.seeds.guide_pool, cfg.guide.pool_size, "rrt:guide pool")
+        guide = ctx.new_learner()
+        guide_rows = train_offline(ctx, "rrt", "guide", guide, pool, cfg.guide.updates or cfg.learner.updates,
+                                   env_steps=len(pool))
+        phases["guide_pool"] = len(pool)
+        extra["guide_final_eval"] = guide_rows[-1]["eval/return_mean"]
+        version, weights = guide.get_weights()
     # (b) the forest, grown with the frozen guide
-    version, weights = guide.get_weights()
     forest, tree_stats = collect(ctx, "rrt", ctx.seeds.tree, cfg.tree.n_samples, "rrt:forest",
                                  weights=weights, version=version,
                                  goal_on_termination=ctx.spec.goal_on_termination)
+    phases["tree"] = len(forest)
     # (c) a fresh agent trained on the forest only
     fresh = ctx.new_learner()
-    steps = len(pool) + len(forest)
-    rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=steps)
-    return ArmResult(rows=rows, env_steps_by_phase={"guide_pool": len(pool), "tree": len(forest)},
-                     updates=fresh.updates, wall_s=time.perf_counter() - t0,
-                     extra={"tree": merge_stats(tree_stats), "guide_final_eval": guide_rows[-1]["eval/return_mean"],
-                            "buffer": forest})
+    rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()))
+    return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
+                     extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
+                            "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
 
 
 def run_fixed_buffer(ctx: Context) -> ArmResult:
@@ -158,7 +186,8 @@ def run_fixed_buffer(ctx: Context) -> ArmResult:
     learner = ctx.new_learner()
     rows = train_offline(ctx, "fixed_buffer", "train", learner, pool, cfg.learner.updates, env_steps=len(pool))
     return ArmResult(rows=rows, env_steps_by_phase={"random_pool": len(pool)}, updates=learner.updates,
-                     wall_s=time.perf_counter() - t0, extra={"buffer": pool})
+                     wall_s=time.perf_counter() - t0,
+                     extra={"buffer": pool, "q_bound_exceeded_at": learner.q_bound_exceeded_at})
 
 
 def epsilon_at(step: int, total: int, b) -> float:
@@ -171,7 +200,7 @@ def run_dqn(ctx: Context) -> ArmResult:
     cfg, b = ctx.cfg, ctx.cfg.baselines
     t0 = time.perf_counter()
     total = b.dqn_env_steps or cfg.tree.n_samples
-    learner = ctx.new_learner()
+    learner = ctx.new_learner(value_target="td")  # standard DQN: tree returns are for fixed pools
     version, weights = learner.get_weights()
     collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version)
     buffer = UniformReplay(b.dqn_buffer_capacity, ctx.obs_dim, circular=True)
@@ -200,7 +229,8 @@ def run_dqn(ctx: Context) -> ArmResult:
                 collector.set_weights(version, weights)
     collector.close()
     return ArmResult(rows=rows, env_steps_by_phase={"epsilon_greedy": total}, updates=learner.updates,
-                     wall_s=time.perf_counter() - t0, extra={"buffer": buffer.contents()})
+                     wall_s=time.perf_counter() - t0,
+                     extra={"buffer": buffer.contents(), "q_bound_exceeded_at": learner.q_bound_exceeded_at})
 
 
 def merge_stats(stats: list[dict]) -> dict:

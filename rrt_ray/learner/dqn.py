@@ -1,11 +1,15 @@
 """DQN learner (paper §2.2): TD targets from a periodically copied target network, Adam.
 
-Bootstraps through time-limit truncation and not through termination.
+Bootstraps through time-limit truncation and not through termination. Options for offline data
+(all off by default, the paper's learner): tree-return targets or lower bounds (`learner.target`,
+the batch then carries `tree_return`), a CQL penalty, Polyak target averaging, a cosine learning-rate
+schedule, and targets clipped to the return bounds the rewards allow.
 """
 
 from __future__ import annotations
 
 import io
+import math
 
 import numpy as np
 import torch
@@ -24,16 +28,42 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_target: to
     return reward + gamma * (1.0 - terminated.float()) * bootstrap
 
 
+def value_targets(td: torch.Tensor, tree_return: torch.Tensor | None, mode: str) -> torch.Tensor:
+    """td: the TD target; tree_return: the best return found below the edge (see tree_backup)."""
+    if mode == "td":
+        return td
+    if tree_return is None:
+        raise ValueError(f"learner.target={mode!r} needs the batch's tree_return")
+    if mode == "tree_return":
+        return tree_return
+    return torch.maximum(td, tree_return)  # optimality tightening: a real return is a lower bound
+
+
+def cql_penalty(q_all: torch.Tensor, q_taken: torch.Tensor) -> torch.Tensor:
+    """CQL(H): push down every action's Q (soft maximum) and up the one the data took."""
+    return (torch.logsumexp(q_all, dim=1) - q_taken).mean()
+
+
 class DQNLearner:
-    def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int):
+    def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int,
+                 q_bounds: tuple[float, float] | None = None, value_target: str | None = None):
+        """q_bounds: (lowest, highest) return the rewards allow, if known; tracked, and clips targets
+        when learner.clip_targets is on. value_target: overrides learner.target (circular buffers: td)."""
         torch.manual_seed(seed)
         self.cfg = learner_cfg
+        self.value_target = value_target or learner_cfg.target
         self.activation = network_cfg.activation
         self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation)
         self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation)
         self.target.load_state_dict(self.q.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=learner_cfg.lr)
+        total = learner_cfg.updates
+        schedule = (lambda u: 0.5 * (1.0 + math.cos(math.pi * min(u / total, 1.0)))) \
+            if learner_cfg.lr_schedule == "cosine" else (lambda u: 1.0)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, schedule)
+        self.q_bounds = q_bounds
+        self.q_bound_exceeded_at: int | None = None  # first update whose batch Q left q_bounds
         self.updates = 0
         self.version = 0  # bumps on every update; explorers tag samples with it
 
@@ -43,22 +73,51 @@ class DQNLearner:
         reward = torch.as_tensor(batch["reward"])
         next_obs = torch.as_tensor(batch["next_obs"])
         terminated = torch.as_tensor(batch["terminated"])
+        cfg = self.cfg
         with torch.no_grad():
             next_q_target = self.target(next_obs)
-            next_q_online = self.q(next_obs) if self.cfg.double_q else None
-            y = td_targets(reward, terminated, next_q_target, self.cfg.gamma, next_q_online)
-        q_taken = self.q(obs).gather(1, action[:, None]).squeeze(1)
-        loss = F.mse_loss(q_taken, y) if self.cfg.loss == "mse" else F.smooth_l1_loss(q_taken, y)
+            next_q_online = self.q(next_obs) if cfg.double_q else None
+            y = td_targets(reward, terminated, next_q_target, cfg.gamma, next_q_online)
+            tree_return = batch.get("tree_return")
+            y = value_targets(y, None if tree_return is None else torch.as_tensor(tree_return, dtype=y.dtype),
+                              self.value_target)
+            if cfg.clip_targets and self.q_bounds is not None:
+                y = y.clamp(*self.q_bounds)
+        q_all = self.q(obs)
+        q_taken = q_all.gather(1, action[:, None]).squeeze(1)
+        td_loss = F.mse_loss(q_taken, y) if cfg.loss == "mse" else F.smooth_l1_loss(q_taken, y)
+        loss = td_loss + cfg.cql_weight * cql_penalty(q_all, q_taken) if cfg.cql_weight > 0 else td_loss
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if self.cfg.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(self.q.parameters(), self.cfg.grad_clip)
+        if cfg.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.q.parameters(), cfg.grad_clip)
         self.optimizer.step()
+        self.scheduler.step()
         self.updates += 1
         self.version += 1
-        if self.updates % self.cfg.target_update_every == 0:
+        if cfg.target_tau is not None:
+            with torch.no_grad():
+                for t, p in zip(self.target.parameters(), self.q.parameters()):
+                    t.lerp_(p, cfg.target_tau)
+        elif self.updates % cfg.target_update_every == 0:
             self.target.load_state_dict(self.q.state_dict())
-        return {"learner/td_loss": loss.item(), "learner/q_mean": q_taken.detach().mean().item()}
+        q_detached = q_all.detach()
+        q_max, q_min = q_detached.max().item(), q_detached.min().item()
+        if self.q_bounds is not None and self.q_bound_exceeded_at is None:
+            lo, hi = self.q_bounds
+            slack = 0.01 * (hi - lo) + 1e-6
+            if q_max > hi + slack or q_min < lo - slack:
+                self.q_bound_exceeded_at = self.updates
+        return {"learner/td_loss": td_loss.item(), "learner/q_mean": q_taken.detach().mean().item(),
+                "learner/q_max": q_max, "learner/q_min": q_min}
+
+    def max_target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
+        """max_a Q_target(obs, a) for a whole pool (leaf values of the tree returns)."""
+        out = np.empty(len(obs), np.float64)
+        with torch.no_grad():
+            for i in range(0, len(obs), chunk):
+                out[i:i + chunk] = self.target(torch.as_tensor(obs[i:i + chunk])).max(dim=1).values.numpy()
+        return out
 
     def get_weights(self) -> tuple[int, Weights]:
         return self.version, self.q.get_weights()
@@ -70,7 +129,8 @@ class DQNLearner:
     def save(self) -> bytes:
         buf = io.BytesIO()
         torch.save({"q": self.q.state_dict(), "target": self.target.state_dict(),
-                    "optimizer": self.optimizer.state_dict(), "updates": self.updates,
+                    "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                    "updates": self.updates, "q_bound_exceeded_at": self.q_bound_exceeded_at,
                     "version": self.version, "torch_rng": torch.get_rng_state()}, buf)
         return buf.getvalue()
 
@@ -80,4 +140,7 @@ class DQNLearner:
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates, self.version = int(state["updates"]), int(state["version"])
+        if "scheduler" in state:
+            self.scheduler.load_state_dict(state["scheduler"])
+        self.q_bound_exceeded_at = state.get("q_bound_exceeded_at")
         torch.set_rng_state(state["torch_rng"])
