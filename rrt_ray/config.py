@@ -14,11 +14,9 @@ from typing import Any, Literal, Optional
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rrt_ray.errors import ConfigError  # re-exported: `from rrt_ray.config import ConfigError` keeps working
+
 Arm = Literal["rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
-
-
-class ConfigError(ValueError):
-    """A bad config value: the message is one line naming the field, the value and what is allowed."""
 
 
 class _Section(BaseModel):

@@ -8,6 +8,7 @@ from typing import Callable
 import gymnasium as gym
 
 from rrt_ray.envs.protocol import Acrobot, CartPole, GymnasiumRestorable, MountainCar, RestorableWrapper
+from rrt_ray.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -39,8 +40,6 @@ def registered_ids() -> list[str]:
 
 
 def get_spec(env_id: str) -> EnvSpec:
-    from rrt_ray.config import ConfigError
-
     if env_id in _REGISTRY:
         return _REGISTRY[env_id]
     if env_id not in gym.registry:
