@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rrt_ray.buffer import UniformReplay  # noqa: E402
 from rrt_ray.config import build_config  # noqa: E402
-from rrt_ray.harness.collect import make_pool  # noqa: E402
+from rrt_ray.distributed.pool import make_pool  # noqa: E402
 from rrt_ray.learner import QNetwork  # noqa: E402
 
 
@@ -99,7 +99,7 @@ def broadcast(n_actors: int, repeats: int = 20) -> float:
 
 
 def staleness() -> dict:
-    from rrt_ray.harness.run import run
+    from rrt_ray.arms.run import run
 
     cfg = build_config({}, {"run.arms": ["rrt"], "run.mode": "online", "run.progress": False,
                             "network.hidden": [256, 256], "learner.batch_size": 64, "learner.updates": 1500,
@@ -122,7 +122,7 @@ def main() -> None:
     torch.set_num_threads(1)
     import ray
 
-    from rrt_ray.harness.distributed import ensure_ray
+    from rrt_ray.distributed.ray_pool import ensure_ray
 
     started = ensure_ray()
     print(f"Ray: {ray.cluster_resources().get('CPU', 0):.0f} CPUs, {os.cpu_count()} cores on this machine")

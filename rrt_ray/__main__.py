@@ -1,6 +1,6 @@
 import sys
 
-from rrt_ray.harness.cli import main
+from rrt_ray.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

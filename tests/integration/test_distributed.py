@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rrt_ray.arms.run import run
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.config import build_config
-from rrt_ray.harness import distributed
-from rrt_ray.harness.collect import make_pool
-from rrt_ray.harness.run import run
+from rrt_ray.distributed import ray_pool
+from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import NumpyQ
 from rrt_ray.tree import guidance
 from tests.conftest import random_weights
@@ -109,13 +109,13 @@ def test_online_mode_distributed_learns(ray_local, tmp_path):
 
 def test_killed_actor_is_restarted_and_the_run_completes(ray_local, tmp_path, monkeypatch, capfd):
     pools = []
-    init = distributed.RayPool.__init__
+    init = ray_pool.RayPool.__init__
 
     def track(self, *a, **kw):
         init(self, *a, **kw)
         pools.append(self)
 
-    monkeypatch.setattr(distributed.RayPool, "__init__", track)
+    monkeypatch.setattr(ray_pool.RayPool, "__init__", track)
 
     def kill_one(row):
         if row["updates"] == 400:  # mid-run, with a grow in flight on each actor

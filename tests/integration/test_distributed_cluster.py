@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rrt_ray.arms.run import run
 from rrt_ray.config import build_config
-from rrt_ray.harness.collect import make_pool
-from rrt_ray.harness.run import run
+from rrt_ray.distributed.pool import make_pool
 from tests.conftest import random_weights
 from tests.integration.test_distributed import ONLINE
 

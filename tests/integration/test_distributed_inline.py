@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rrt_ray.arms.run import run
 from rrt_ray.config import build_config
-from rrt_ray.harness import checkpoint
-from rrt_ray.harness.distributed import restart_seed
-from rrt_ray.harness.run import run
+from rrt_ray.distributed import checkpoint
+from rrt_ray.distributed.ray_pool import restart_seed
 
 REPO = Path(__file__).resolve().parents[2]
 

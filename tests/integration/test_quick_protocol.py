@@ -2,8 +2,8 @@
 
 import json
 
+from rrt_ray.arms.run import run
 from rrt_ray.config import load_config
-from rrt_ray.harness.run import run
 
 RANDOM_POLICY_RETURN = 22.0  # CartPole-v1 mean return of a uniformly random policy
 

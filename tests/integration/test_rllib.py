@@ -11,10 +11,11 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from rrt_ray.arms import rllib_baseline as rb
+from rrt_ray.arms import rllib_weights as rw
+from rrt_ray.arms.context import ArmResult
 from rrt_ray.config import build_config
-from rrt_ray.harness import rllib_baseline as rb
-from rrt_ray.harness.evaluate import Evaluator
-from rrt_ray.harness.protocol import ArmResult
+from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.learner import NumpyQ, QNetwork
 
 pytestmark = pytest.mark.ray
@@ -66,7 +67,7 @@ def test_plan_approximates_ratios_it_cannot_hit():
 def test_rrt_config_swaps_the_sampler_and_keeps_the_whole_forest():
     from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
-    from rrt_ray.harness import rllib_rrt as rr
+    from rrt_ray.arms import rllib_rrt as rr
 
     cfg = build_config(TINY)
     rl = rr.to_rllib_rrt(cfg, rllib_eval_episodes=2)
@@ -84,25 +85,25 @@ def test_weight_mapping_reproduces_rlmodule_q_values(ray_local):
     try:
         obs = np.random.default_rng(1).normal(size=(512, 4)).astype(np.float32) * 2
         # RLlib's own initial weights -> ours
-        ours = rb.learner_weights(algo)
+        ours = rw.learner_weights(algo)
         assert sorted(ours) == ["net.0.bias", "net.0.weight", "net.2.bias", "net.2.weight", "net.4.bias", "net.4.weight"]
-        np.testing.assert_allclose(NumpyQ(ours)(obs), rb.module_q_values(algo.get_module(), obs), atol=1e-5)
+        np.testing.assert_allclose(NumpyQ(ours)(obs), rw.module_q_values(algo.get_module(), obs), atol=1e-5)
         # ours -> RLlib (online and target), and back
         net = QNetwork(4, 2, [32, 16])
-        rb.load_weights(algo, net.get_weights())
-        back = rb.learner_weights(algo)
+        rw.load_weights(algo, net.get_weights())
+        back = rw.learner_weights(algo)
         assert all(np.array_equal(back[k], v) for k, v in net.get_weights().items())
         import torch
 
         with torch.no_grad():
-            np.testing.assert_allclose(net(torch.from_numpy(obs)).numpy(), rb.module_q_values(algo.get_module(), obs),
+            np.testing.assert_allclose(net(torch.from_numpy(obs)).numpy(), rw.module_q_values(algo.get_module(), obs),
                                        atol=1e-5)
         # after training: the learner's weights, mapped, reproduce the (synced) env runner's module
         algo.train()
-        assert rb.q_mapping_error(algo.get_module(), rb.learner_weights(algo), cfg, 4) < 1e-5
-        assert not np.allclose(rb.learner_weights(algo)["net.0.weight"], back["net.0.weight"])
+        assert rw.q_mapping_error(algo.get_module(), rw.learner_weights(algo), cfg, 4) < 1e-5
+        assert not np.allclose(rw.learner_weights(algo)["net.0.weight"], back["net.0.weight"])
         # and our evaluator accepts them
-        scores = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval)(rb.learner_weights(algo))
+        scores = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval)(rw.learner_weights(algo))
         assert scores["eval/episodes"] == 3
     finally:
         algo.stop()
@@ -114,11 +115,11 @@ def test_rllib_dqn_is_repeatable(ray_local):
     for _ in range(2):
         algo = rb.to_rllib(cfg).build_algo()
         try:
-            rb.load_weights(algo, rb.initial_weights(cfg, 4, 2))
-            rb.seed_replay(algo, cfg)
+            rw.load_weights(algo, rw.initial_weights(cfg, 4, 2))
+            rw.seed_replay(algo, cfg)
             for _ in range(40):
                 algo.train()
-            weights.append(rb.learner_weights(algo))
+            weights.append(rw.learner_weights(algo))
         finally:
             algo.stop()
     assert all(np.array_equal(weights[0][k], weights[1][k]) for k in weights[0])
@@ -145,7 +146,7 @@ def test_tiny_run_rllib_dqn_reports_our_rows(ray_local):
 
 
 def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
-    from rrt_ray.harness import rllib_rrt as rr
+    from rrt_ray.arms import rllib_rrt as rr
 
     cfg = build_config(TINY)
     algo = rr.build_rllib_rrt(cfg)
@@ -154,7 +155,7 @@ def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
             algo.train()  # one training_step each: 1 transition, 1 update
         runner, buffer = algo.env_runner, algo.local_replay_buffer
         forest = runner.explorer.forest.transitions()
-        replay = rb.replay_contents(buffer)
+        replay = rw.replay_contents(buffer)
         assert len(forest) == len(replay) == buffer.get_num_timesteps() == 120
         assert _key(forest) == _key(replay)  # exactly the tree's transitions, nothing else
         lengths = [len(e) for e in buffer.episodes]

@@ -6,8 +6,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rrt_ray.harness import report
-from rrt_ray.harness.tune import REPORT_KEYS, sweep
+from rrt_ray.report import tables as report
+from rrt_ray.tune.tuner import REPORT_KEYS, sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 ALL_ARMS = ["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]

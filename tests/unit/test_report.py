@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 
 from rrt_ray.config import Config, ConfigError, EnvConfig, RunConfig, TreeConfig
-from rrt_ray.harness import report
-from rrt_ray.harness.results import CSV_COLUMNS
+from rrt_ray.evaluation.results import CSV_COLUMNS
+from rrt_ray.report import tables as report
 
 ENV = "MountainCar-v0"  # solved at >= -110; termination = the goal
 UPDATES = [0, 100, 200]

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from rrt_ray.config import ConfigError
-from rrt_ray.harness.sweep import load_sweep, trial_overrides
+from rrt_ray.tune.sweep import load_sweep, trial_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from rrt_ray.config import build_config
-from rrt_ray.harness.sweep import load_sweep, trial_name, trial_overrides
+from rrt_ray.tune.sweep import load_sweep, trial_name, trial_overrides
 
 REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std", "eval/return_min",
                "eval/return_max", "eval/episodes", "eval/paper_style_return", "learner/td_loss")
@@ -36,7 +36,7 @@ def trainable(params: dict[str, Any]) -> None:
     import torch
     from ray import tune
 
-    from rrt_ray.harness.run import run
+    from rrt_ray.arms.run import run
 
     torch.set_num_threads(1)
     trial = params["trial"]

@@ -12,83 +12,14 @@ is scored by the one evaluator, and counts every env step of every phase.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
+from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
-from rrt_ray.envs import get_spec, make_env
-from rrt_ray.harness.collect import make_pool
-from rrt_ray.harness.evaluate import Evaluator
-from rrt_ray.harness.results import Recorder, updates_to_solve
+from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import DQNLearner
 from rrt_ray.types import Transitions
-
-
-@dataclass
-class Seeds:
-    """Every random stream of a run, spawned from the one root seed."""
-
-    learner_init: int
-    minibatch: np.random.SeedSequence
-    guide_pool: np.random.SeedSequence
-    tree: np.random.SeedSequence
-    fixed_pool: np.random.SeedSequence
-    dqn: np.random.SeedSequence
-
-    @classmethod
-    def from_root(cls, seed: int) -> "Seeds":
-        init, minibatch, guide, tree, fixed, dqn = np.random.SeedSequence(seed).spawn(6)
-        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn)
-
-    def workers(self, stream: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
-        return stream.spawn(n)
-
-
-@dataclass
-class ArmResult:
-    rows: list[dict] = field(default_factory=list)
-    env_steps_by_phase: dict[str, int] = field(default_factory=dict)
-    updates: int = 0
-    wall_s: float = 0.0
-    extra: dict = field(default_factory=dict)
-
-
-class Context:
-    """What every arm needs: config, env facts, seeds, evaluator, recorder, progress bars."""
-
-    def __init__(self, cfg, recorder: Recorder | None, progress: bool):
-        torch.set_num_threads(1)  # explorers, learner and Ray workers share the cores
-        self.cfg = cfg
-        self.spec = get_spec(cfg.env.id)
-        probe = make_env(cfg.env)
-        self.obs_dim, self.n_actions = probe.obs_dim, probe.n_actions
-        self.seeds = Seeds.from_root(cfg.run.seed)
-        self.evaluator = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
-        self.recorder = recorder
-        self.progress = progress
-        self.n_workers = max(cfg.explorer.num_actors, 1)
-        self.checkpoint = None  # harness.checkpoint.RunCheckpoint, set by run(); online mode saves into it
-
-    def new_learner(self) -> DQNLearner:
-        return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
-                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init)
-
-    def bar(self, total: int, desc: str):
-        from tqdm.auto import tqdm
-
-        return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
-
-    def evaluate(self, arm: str, phase: str, learner: DQNLearner, env_steps: int, t0: float,
-                 metrics: dict | None = None) -> dict:
-        row = {"arm": arm, "phase": phase, "updates": learner.updates, "env_steps": env_steps,
-               "wall_s": round(time.perf_counter() - t0, 3)}
-        row.update(self.evaluator(learner.get_weights()[1]))
-        row.update(metrics or {})
-        if self.recorder is not None:
-            self.recorder.log(row)
-        return row
 
 
 def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[Transitions, list[dict]]:
@@ -201,45 +132,3 @@ def run_dqn(ctx: Context) -> ArmResult:
     collector.close()
     return ArmResult(rows=rows, env_steps_by_phase={"epsilon_greedy": total}, updates=learner.updates,
                      wall_s=time.perf_counter() - t0, extra={"buffer": buffer.contents()})
-
-
-def merge_stats(stats: list[dict]) -> dict:
-    """Sum counts over workers; average ratios and means."""
-    out = {}
-    for key in stats[0]:
-        vals = [s[key] for s in stats]
-        out[key] = float(np.mean(vals)) if ("ratio" in key or "mean" in key or "per_node" in key) else float(
-            np.max(vals) if key.endswith("_max") else np.sum(vals))
-    return out
-
-
-def run_rllib_dqn(ctx: Context) -> ArmResult:
-    from rrt_ray.harness.rllib_baseline import run_arm  # RLlib only when asked for
-
-    return run_arm(ctx)
-
-
-def run_rllib_rrt(ctx: Context) -> ArmResult:
-    from rrt_ray.harness.rllib_rrt import run_arm
-
-    return run_arm(ctx)
-
-
-ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt}
-
-
-def arm_summary(result: ArmResult, threshold: float) -> dict:
-    evals = [r for r in result.rows]
-    last = evals[-1]
-    return {
-        "eval_return_mean": last["eval/return_mean"],
-        "eval_return_std": last["eval/return_std"],
-        "best_eval_mean": max(r["eval/return_mean"] for r in evals),
-        "paper_style_best": max(r["eval/paper_style_return"] for r in evals),
-        "env_steps": int(sum(result.env_steps_by_phase.values())),
-        "env_steps_by_phase": result.env_steps_by_phase,
-        "updates": result.updates,
-        "updates_to_solve": updates_to_solve(evals, threshold),
-        "wall_s": round(result.wall_s, 2),
-        **{k: v for k, v in result.extra.items() if k != "buffer"},
-    }

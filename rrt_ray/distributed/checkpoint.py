@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from rrt_ray.config import ConfigError
-from rrt_ray.harness.collect import RESTARTS
-from rrt_ray.harness.results import atomic_write
+from rrt_ray.distributed.collect import RESTARTS
+from rrt_ray.evaluation.results import atomic_write
 
 DIR = "checkpoint"
 _META = "__meta__"

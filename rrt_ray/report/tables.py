@@ -11,48 +11,18 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
 import yaml
 
 from rrt_ray.config import ConfigError
+from rrt_ray.report.common import GRID, STATE_PLANES, ArmRun, _pct, _show
 
-GRID = 40
-"""cells per axis of the fixed state-plane grid that coverage is counted on"""
 ARM_ORDER = ["rrt", "rllib_rrt", "dqn", "rllib_dqn", "fixed_buffer"]
-ARM_COLOURS = {"rrt": "tab:red", "rllib_rrt": "tab:orange", "dqn": "tab:green",
-               "rllib_dqn": "tab:purple", "fixed_buffer": "tab:blue"}
 LABEL_FIELDS = {"run.seed", "run.name", "run.out_dir", "run.progress", "run.arms"}
 """config fields that label a run rather than change an arm's result: never a table column"""
-DPI = 120
-STYLE = {"font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 9,
-         "figure.titlesize": 12}
-
-
-@dataclass(frozen=True)
-class StatePlane:
-    """Two coordinates of the observation, on fixed bounds (the paper's Figs 3-4 axes)."""
-
-    x_label: str
-    y_label: str
-    x_range: tuple[float, float]
-    y_range: tuple[float, float]
-    project: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-STATE_PLANES = {
-    "MountainCar-v0": StatePlane("position x (m)", "velocity ẋ (m/step)", (-1.2, 0.6), (-0.07, 0.07),
-                                 lambda o: (o[:, 0], o[:, 1])),
-    # obs = [cos θ1, sin θ1, cos θ2, sin θ2, θ1', θ2']
-    "Acrobot-v1": StatePlane("θ1 (rad)", "θ2 (rad, relative to link 1)", (-math.pi, math.pi), (-math.pi, math.pi),
-                             lambda o: (np.arctan2(o[:, 1], o[:, 0]), np.arctan2(o[:, 3], o[:, 2]))),
-    "CartPole-v1": StatePlane("cart position x (m)", "pole angle θ (rad)", (-2.4, 2.4), (-0.21, 0.21),
-                              lambda o: (o[:, 0], o[:, 2])),
-}
 
 
 # -- coverage and winning samples (pure numpy) ----------------------------------------------------
@@ -100,21 +70,6 @@ def buffer_stats(npz: Path, env_id: str, goal_on_termination: bool | None) -> di
 
 
 # -- finding and loading runs ----------------------------------------------------------------------
-@dataclass
-class ArmRun:
-    """One arm of one run folder."""
-
-    path: Path
-    env: str
-    arm: str
-    seed: int
-    config: dict  # the resolved config, flattened to dotted keys
-    figures: dict  # final figures (summary.json's arm entry, gaps filled from the evaluation rows)
-    rows: pd.DataFrame  # this arm's evaluation rows, guide phase included
-    threshold: float | None
-    buffer: dict | None
-
-
 def find_run_dirs(root: Path) -> tuple[list[Path], list[Path]]:
     """Run folders under root (root itself included), and unfinished ones (evaluations.csv, no summary)."""
     done = sorted({p.parent for p in root.rglob("summary.json") if (p.parent / "config.yaml").is_file()})
@@ -181,10 +136,6 @@ def varying_fields(configs: list[dict]) -> list[str]:
 
 def _key(v) -> str:
     return json.dumps(v, sort_keys=True)
-
-
-def _show(v) -> str:
-    return v if isinstance(v, str) else json.dumps(v)
 
 
 def _order(v):
@@ -258,12 +209,6 @@ def _num(x: float, fmt: str = ".1f") -> str:
 
 def _pm(mean: float, std: float) -> str:
     return _num(mean) if math.isnan(std) else f"{_num(mean)} ± {_num(std)}"
-
-
-def _pct(x: float) -> str:
-    if math.isnan(x):
-        return "n/a"
-    return f"{100 * x:.1f}%" if x >= 0.01 or x == 0 else f"{100 * x:.3g}%"
 
 
 def markdown_row(row: pd.Series, fields: list[str]) -> list[str]:
@@ -344,7 +289,7 @@ def main(dir: str | Path, out: str | Path | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     grouped = group_runs(runs)
     table = build_table(grouped)
-    from rrt_ray.harness.report_plots import plot_all  # matplotlib only when plotting
+    from rrt_ray.report.plots import plot_all  # matplotlib only when plotting
 
     plots = plot_all(grouped, out)
     table.to_csv(out / "report.csv", index=False)

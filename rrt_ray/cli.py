@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from rrt_ray.harness.run import check_runnable, run
+    from rrt_ray.arms.run import check_runnable, run
 
     if args.resume:
         saved = Path(args.resume) / "config.yaml"
@@ -67,14 +67,14 @@ def _run(args) -> int:
 
 
 def _sweep(args) -> int:
-    from rrt_ray.harness.tune import sweep
+    from rrt_ray.tune.tuner import sweep
 
     overrides = dict(parse_override(o) for o in args.overrides)
     experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
     if not args.no_report:
-        from rrt_ray.harness import report
+        from rrt_ray.report import tables
 
-        out = report.main(experiment)
+        out = tables.main(experiment)
         print((out / "report.md").read_text())
         print(f"report: {out}")
     print(f"experiment: {experiment}")
@@ -85,9 +85,9 @@ def _sweep(args) -> int:
 
 
 def _report(args) -> int:
-    from rrt_ray.harness import report
+    from rrt_ray.report import tables
 
-    out = report.main(args.dir, out=args.out)
+    out = tables.main(args.dir, out=args.out)
     print((out / "report.md").read_text())
     print(f"report: {out}")
     return 0

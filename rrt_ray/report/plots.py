@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rrt_ray.harness.report import ARM_COLOURS, DPI, GRID, STATE_PLANES, STYLE, ArmRun, _pct, _show
+from rrt_ray.report.common import ARM_COLOURS, DPI, GRID, STATE_PLANES, STYLE, ArmRun, _pct, _show
 
 
 def _slug(kind: str, env: str, fields: list[str], values: tuple) -> str:

@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
-from rrt_ray.harness import checkpoint as ckpt
-from rrt_ray.harness.collect import RESTARTS, InlinePool, make_pool, worker_factory
-from rrt_ray.harness.protocol import ArmResult, Context, merge_stats
+from rrt_ray.distributed import checkpoint as ckpt
+from rrt_ray.distributed.collect import RESTARTS, InlinePool, worker_factory
+from rrt_ray.distributed.pool import make_pool
 from rrt_ray.types import Transitions
 
 ARM = "rrt"

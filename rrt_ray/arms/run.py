@@ -10,10 +10,12 @@ from typing import Callable
 
 import numpy as np
 
+from rrt_ray.arms.context import Context, arm_summary
+from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
-from rrt_ray.harness import checkpoint, protocol
-from rrt_ray.harness.collect import RESTARTS
-from rrt_ray.harness.results import Recorder, atomic_write, new_run_dir, write_summary
+from rrt_ray.distributed import checkpoint
+from rrt_ray.distributed.collect import RESTARTS
+from rrt_ray.evaluation.results import Recorder, atomic_write, new_run_dir, write_summary
 
 
 def check_runnable(cfg: Config) -> None:
@@ -57,7 +59,7 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
         (run_dir / "evaluations.csv").unlink()  # rewritten below from the checkpoint, without the lost tail
     RESTARTS.events[:] = finished[list(finished)[-1]]["restart_events"] if finished else []
     recorder = Recorder(run_dir, on_row=on_row)
-    ctx = protocol.Context(cfg, recorder, show_progress(cfg))
+    ctx = Context(cfg, recorder, show_progress(cfg))
     ctx.checkpoint = ckpt
     notes = []
     if cfg.env.reward_shaping != "none":
@@ -72,7 +74,7 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
     t0 = time.perf_counter()
     started_ray = False
     if cfg.explorer.num_actors > 0:
-        from rrt_ray.harness.distributed import ensure_ray  # Ray only when asked for
+        from rrt_ray.distributed.ray_pool import ensure_ray  # Ray only when asked for
 
         started_ray = ensure_ray()
     try:
@@ -83,11 +85,9 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 ctx.evaluator.env_steps = finished[arm]["eval_env_steps"]
                 print(f"[rrt-ray] {arm}: finished before the interruption (from the checkpoint)", file=sys.stderr)
                 continue
-            runner = protocol.ARMS.get(arm)
-            if arm == "rrt":
-                runner = protocol.run_rrt_paper if cfg.run.mode == "paper" else _online_runner()
+            runner = arm_runner(arm, cfg.run.mode)
             result = runner(ctx)
-            summary["arms"][arm] = protocol.arm_summary(result, ctx.spec.solved_threshold)
+            summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
             _save_buffers(run_dir, {arm: result.extra.get("buffer")})
             ckpt.finish_arm(arm, summary["arms"][arm], result.rows, ctx.evaluator.env_steps, RESTARTS.events)
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
@@ -106,12 +106,6 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
         print(f"[rrt-ray] explorer actor restarts: {RESTARTS.count}", file=sys.stderr)
     write_summary(run_dir, summary)
     return run_dir, summary
-
-
-def _online_runner():
-    from rrt_ray.harness.online import run_rrt_online  # issue: online mode lives with the distributed loop
-
-    return run_rrt_online
 
 
 def _save_buffers(run_dir: Path, buffers: dict) -> None:

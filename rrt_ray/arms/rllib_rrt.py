@@ -28,11 +28,12 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
+from rrt_ray.arms import rllib_baseline as rb
+from rrt_ray.arms import rllib_weights as rw
+from rrt_ray.arms.context import ArmResult, Seeds
 from rrt_ray.config import Config
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.explorer import Explorer
-from rrt_ray.harness import rllib_baseline as rb
-from rrt_ray.harness.protocol import ArmResult, Seeds
 
 
 class RRTEnvRunner(SingleAgentEnvRunner):
@@ -52,7 +53,7 @@ class RRTEnvRunner(SingleAgentEnvRunner):
 
     # -- weights -----------------------------------------------------------------------------
     def _module_weights(self):
-        return rb.rlmodule_to_qnetwork(self.module.get_state())
+        return rw.rlmodule_to_qnetwork(self.module.get_state())
 
     def _sync_explorer(self) -> None:
         cfg = self.rrt_config
@@ -158,8 +159,8 @@ def build_rllib_rrt(cfg: Config, *, rllib_eval_episodes: int = 0):
     rb.ensure_ray()
     probe = make_env(cfg.env)
     algo = to_rllib_rrt(cfg, rllib_eval_episodes=rllib_eval_episodes).build_algo()
-    rb.load_weights(algo, rb.initial_weights(cfg, probe.obs_dim, probe.n_actions))
-    rb.seed_replay(algo, cfg)
+    rw.load_weights(algo, rw.initial_weights(cfg, probe.obs_dim, probe.n_actions))
+    rw.seed_replay(algo, cfg)
     return algo
 
 
@@ -174,8 +175,8 @@ def run_rllib_rrt(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
         rows, env_steps, updates = rb.train_and_evaluate(algo, cfg, plan, "rllib_rrt", on_eval, evaluator)
         runner = algo.env_runner
         obs_dim = make_env(cfg.env).obs_dim
-        map_err = rb.q_mapping_error(algo.get_module(rb.MODULE_ID), rb.learner_weights(algo), cfg, obs_dim)
-        buffer = rb.replay_contents(algo.local_replay_buffer)
+        map_err = rw.q_mapping_error(algo.get_module(rw.MODULE_ID), rw.learner_weights(algo), cfg, obs_dim)
+        buffer = rw.replay_contents(algo.local_replay_buffer)
         tree = runner.explorer.stats() if runner.explorer is not None else {}
         tree["tree/chains_done"] = float(runner.chains_done)
         tree["tree/transitions_sent"] = float(runner.transitions_sent)
@@ -189,6 +190,6 @@ def run_rllib_rrt(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
 
 
 def run_arm(ctx) -> ArmResult:
-    """`protocol.ARMS`-style entry: a `protocol.Context` in, rows logged to its recorder and evaluator."""
+    """`registry.ARMS`-style entry: a `context.Context` in, rows logged to its recorder and evaluator."""
     return run_rllib_rrt(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder is not None else None,
                          evaluator=ctx.evaluator)

@@ -1,10 +1,10 @@
 """Collection on Ray explorer actors: the InlinePool interface, an async API, and restarts.
 
-`RayPool` is what `collect.make_pool` returns when explorer.num_actors > 0:
+`RayPool` is what `pool.make_pool` returns when explorer.num_actors > 0:
     grow(n) -> Transitions        n split exactly over the live actors, each share one call
     set_weights(version, weights) one ray.put, the same ObjectRef to every actor
     call / call_each / stats / close
-    submit(i, n) / ready() / pending()   the online loop's async path (see harness/online.py)
+    submit(i, n) / ready() / pending()   the online loop's async path (see arms/online.py)
 A dead actor is restarted by Ray (explorer.max_restarts); the driver then re-seeds it
 deterministically, re-syncs it to the current weights, and re-requests the chunk it lost, so
 every transition that reaches the learner arrives exactly once.
@@ -22,8 +22,8 @@ import numpy as np
 import ray
 from ray.exceptions import ActorDiedError, RayActorError
 
+from rrt_ray.distributed.collect import RESTARTS, split, worker_factory
 from rrt_ray.explorer.actor import ExplorerActor, NotBuilt
-from rrt_ray.harness.collect import RESTARTS, split, worker_factory
 from rrt_ray.types import Transitions
 
 

@@ -1,6 +1,8 @@
-"""Collection backends: the same `grow / set_weights / stats` over inline workers or Ray actors.
+"""What both collection backends share, and the inline one.
 
-Only this module knows whether collection is inline (`explorer.num_actors: 0`) or distributed.
+`worker_factory` (one collector of a kind), `split` (n over the workers), `RESTARTS` (the run's
+actor-restart tally) and `InlinePool`; `ray_pool.RayPool` is the same interface on Ray actors, and
+`pool.make_pool` picks between them.
 """
 
 from __future__ import annotations
@@ -74,12 +76,3 @@ class InlinePool:
 
     def close(self) -> None:
         pass
-
-
-def make_pool(kind: str, cfg, seeds: list[np.random.SeedSequence], **kw):
-    factories = [worker_factory(kind, cfg, s, **kw) for s in seeds]
-    if cfg.explorer.num_actors == 0:
-        return InlinePool(factories)
-    from rrt_ray.harness.distributed import RayPool  # Ray only when asked for
-
-    return RayPool(kind, cfg, seeds, **kw)

@@ -1,0 +1,1 @@
+"""Scoring and recording: the one evaluator every arm is scored by, and a run folder's files."""
