@@ -1,4 +1,4 @@
-"""Command line: `rrt-ray run | sweep | report`."""
+"""Command line: `rrt-ray run | sweep | report`, and `rrt-ray --version`."""
 
 from __future__ import annotations
 
@@ -8,8 +8,22 @@ import sys
 from rrt_ray.config import ConfigError, load_config, parse_override
 
 
+def version() -> str:
+    """The installed distribution's version; the package's own `__version__` when it is not installed."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("rrt-ray")
+    except PackageNotFoundError:
+        from rrt_ray import __version__
+
+        return __version__
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rrt-ray", description="RRT-RL: tree-based sample collection for DQN, on Ray")
+    p.add_argument("--version", action="version", version=f"rrt-ray {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the paper's protocol (and baselines) for one config")
     r.add_argument("config", nargs="?", help="YAML config, e.g. configs/cartpole_quick.yaml")

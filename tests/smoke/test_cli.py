@@ -37,6 +37,13 @@ def test_help_lists_commands():
     assert proc.returncode == 0 and "run" in proc.stdout
 
 
+def test_version():
+    import rrt_ray
+
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "--version"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout == f"rrt-ray {rrt_ray.__version__}\n"
+
+
 def test_same_config_same_numbers(tmp_path):
     """Fixed seeds make a run repeatable: every evaluation row matches (wall time aside)."""
     import csv
