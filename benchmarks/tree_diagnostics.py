@@ -18,8 +18,10 @@ import numpy as np
 
 from rrt_ray.config import load_config
 from rrt_ray.explorer import Explorer
-from rrt_ray.harness.protocol import Context, collect, train_offline
-from rrt_ray.harness.report import STATE_PLANES, coverage, grid_counts
+from rrt_ray.arms.context import Context
+from rrt_ray.arms.protocol import collect, train_offline
+from rrt_ray.report.common import STATE_PLANES
+from rrt_ray.report.tables import coverage, grid_counts
 
 
 def grow_forest(cfg):

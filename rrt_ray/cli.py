@@ -1,4 +1,4 @@
-"""Command line: `rrt-ray run | sweep | report`."""
+"""Command line: `rrt-ray run | sweep | report`, and `rrt-ray --version`."""
 
 from __future__ import annotations
 
@@ -8,8 +8,22 @@ import sys
 from rrt_ray.config import ConfigError, load_config, parse_override
 
 
+def version() -> str:
+    """The installed distribution's version; the package's own `__version__` when it is not installed."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("rrt-ray")
+    except PackageNotFoundError:
+        from rrt_ray import __version__
+
+        return __version__
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rrt-ray", description="RRT-RL: tree-based sample collection for DQN, on Ray")
+    p.add_argument("--version", action="version", version=f"rrt-ray {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the paper's protocol (and baselines) for one config")
     r.add_argument("config", nargs="?", help="YAML config, e.g. configs/cartpole_quick.yaml")
@@ -43,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from rrt_ray.harness.run import check_runnable, run
+    from rrt_ray.arms.run import check_runnable, run
 
     if args.resume:
         saved = Path(args.resume) / "config.yaml"
@@ -67,14 +81,14 @@ def _run(args) -> int:
 
 
 def _sweep(args) -> int:
-    from rrt_ray.harness.tune import sweep
+    from rrt_ray.tune.tuner import sweep
 
     overrides = dict(parse_override(o) for o in args.overrides)
     experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
     if not args.no_report:
-        from rrt_ray.harness import report
+        from rrt_ray.report import tables
 
-        out = report.main(experiment)
+        out = tables.main(experiment)
         print((out / "report.md").read_text())
         print(f"report: {out}")
     print(f"experiment: {experiment}")
@@ -85,9 +99,9 @@ def _sweep(args) -> int:
 
 
 def _report(args) -> int:
-    from rrt_ray.harness import report
+    from rrt_ray.report import tables
 
-    out = report.main(args.dir, out=args.out)
+    out = tables.main(args.dir, out=args.out)
     print((out / "report.md").read_text())
     print(f"report: {out}")
     return 0
