@@ -86,6 +86,9 @@ class LearnerConfig(_Section):
     """Polyak averaging of the target network every update; None = hard copy every target_update_every"""
     lr_schedule: Literal["constant", "cosine"] = "constant"
     """cosine: the learning rate decays to 0 over learner.updates"""
+    tree_leaf: Literal["target_q", "lower_bound"] = "target_q"
+    """tree returns at unexpanded leaves: max_a Q_target (the issue's estimate), or the lowest return the rewards
+    allow (then every tree return is a real, achievable lower bound: exact optimality tightening)"""
     tree_return_every: int = Field(default=1, ge=1)
     """recompute tree returns at most every this many updates (and whenever the target net changes)"""
     clip_targets: bool = False
@@ -276,6 +279,9 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.target != "td" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns are computed on fixed pools; "
                           f"run.mode='online' (a growing buffer) allows only 'td'")
+    if cfg.learner.tree_leaf == "lower_bound" and (spec.reward_range is None or cfg.env.reward_shaping != "none"):
+        raise ConfigError(f"learner.tree_leaf='lower_bound': needs standard rewards and an env that registers a "
+                          f"reward_range (got {cfg.env.id}, env.reward_shaping={cfg.env.reward_shaping!r})")
     if cfg.learner.target != "td" and not spec.deterministic:
         raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns need a deterministic env "
                           f"and {cfg.env.id} is not registered as one (EnvSpec.deterministic)")

@@ -59,8 +59,11 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
         for u in range(1, updates + 1):
             batch = buffer.sample(cfg.batch_size, rng)
             if backup is not None:
-                if returns is None or (u - 1) % max(resync, cfg.tree_return_every) == 0:
-                    returns = backup(learner.max_target_q(data.next_obs)).astype(np.float32)
+                stale = cfg.tree_leaf == "target_q" and (u - 1) % max(resync, cfg.tree_return_every) == 0
+                if returns is None or stale:
+                    leaf = (learner.max_target_q(data.next_obs) if cfg.tree_leaf == "target_q"
+                            else np.full(len(data), ctx.q_bounds[0]))
+                    returns = backup(leaf).astype(np.float32)
                 batch["tree_return"] = returns[batch["index"]]
             metrics = learner.update(batch)
             bar.update(1)
