@@ -158,7 +158,12 @@ class EvalConfig(_Section):
     episodes: int = Field(default=100, ge=1)
     """greedy episodes per evaluation, each from its own fixed seed"""
     seed_base: int = Field(default=1_000_000, ge=0)
-    """evaluation seeds are seed_base .. seed_base+episodes-1; training seeds stay below it"""
+    """test seeds are seed_base .. seed_base+episodes-1 (the reported scores); training seeds stay below it"""
+    validation_episodes: int = Field(default=50, ge=0)
+    """greedy episodes per evaluation on the validation seeds, which pick the selected snapshot and
+    updates-to-solve; 0 = no validation set (those figures are then not reported)"""
+    validation_seed_base: int = Field(default=2_000_000, ge=0)
+    """validation seeds are validation_seed_base .. +validation_episodes-1: above the test seeds, below no training seed"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 
@@ -279,6 +284,14 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.target != "td" and not spec.deterministic:
         raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns need a deterministic env "
                           f"and {cfg.env.id} is not registered as one (EnvSpec.deterministic)")
+    ev = cfg.eval
+    if ev.validation_episodes > 0 and ev.validation_seed_base < ev.seed_base:
+        raise ConfigError(f"eval.validation_seed_base={ev.validation_seed_base}: must be >= eval.seed_base={ev.seed_base} "
+                          f"(training resets draw seeds below eval.seed_base)")
+    if ev.validation_episodes > 0 and ev.validation_seed_base < ev.seed_base + ev.episodes:
+        raise ConfigError(f"eval.validation_seed_base={ev.validation_seed_base}: validation seeds "
+                          f"{ev.validation_seed_base}..{ev.validation_seed_base + ev.validation_episodes - 1} overlap the "
+                          f"test seeds {ev.seed_base}..{ev.seed_base + ev.episodes - 1}; must be >= {ev.seed_base + ev.episodes}")
     if cfg.baselines.epsilon_end > cfg.baselines.epsilon_start:
         raise ConfigError(
             f"baselines.epsilon_end={cfg.baselines.epsilon_end}: must be <= baselines.epsilon_start={cfg.baselines.epsilon_start}"

@@ -1,7 +1,9 @@
 """The one evaluator every arm is scored by.
 
-Greedy policy, E episodes from fixed seeds (disjoint from every training seed), Gymnasium's
+Greedy policy, E episodes from fixed test seeds (disjoint from every training seed), Gymnasium's
 standard rewards and time limits even when training used shaping; mean ± std of the returns.
+A second, disjoint set of validation seeds is scored in the same batched call (`eval/val_*`): the
+summaries pick snapshots on it, so the test scores they report were not used to choose them.
 The `paper_style` figure (one greedy episode from the paper's fixed start, under the training
 reward and limit) is reported separately so it can be set beside the paper's tables.
 """
@@ -47,16 +49,18 @@ class Evaluator:
         # paper_style: the training env as configured (shaping / step cap included)
         self.train_env = make_env(env_cfg)
         self.seeds = [eval_cfg.seed_base + i for i in range(eval_cfg.episodes)]
+        self.val_seeds = [eval_cfg.validation_seed_base + i for i in range(eval_cfg.validation_episodes)]
         self.paper_seed = eval_cfg.paper_style_seed
         self.activation = activation
         self.env_steps = 0  # evaluation steps: reported, never counted as training samples
 
     def __call__(self, weights: Weights) -> dict[str, float]:
         q = NumpyQ(weights, self.activation)
-        returns, steps = greedy_returns(self.env, q, self.seeds)
+        both, steps = greedy_returns(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
+        returns, val = both[:len(self.seeds)], both[len(self.seeds):]
         paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])
         self.env_steps += steps + paper_steps
-        return {
+        out = {
             "eval/return_mean": float(returns.mean()),
             "eval/return_std": float(returns.std()),
             "eval/return_min": float(returns.min()),
@@ -64,3 +68,7 @@ class Evaluator:
             "eval/episodes": float(len(returns)),
             "eval/paper_style_return": float(paper[0]),
         }
+        if len(val):
+            out.update({"eval/val_return_mean": float(val.mean()), "eval/val_return_std": float(val.std()),
+                        "eval/val_episodes": float(len(val))})
+        return out
