@@ -19,7 +19,7 @@ import torch
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.evaluation.results import Recorder, updates_to_solve
+from rrt_ray.evaluation.results import Recorder, selection_figures
 from rrt_ray.learner import DQNLearner
 
 
@@ -111,17 +111,18 @@ def merge_stats(stats: list[dict]) -> dict:
 
 
 def arm_summary(result: ArmResult, threshold: float) -> dict:
+    """Final snapshot (test seeds), the validation-selected snapshot and updates-to-solve (picked on the
+    validation seeds, reported on the test seeds), paper_style, env steps, extras."""
     evals = [r for r in result.rows]
     last = evals[-1]
     return {
         "eval_return_mean": last["eval/return_mean"],
         "eval_return_std": last["eval/return_std"],
-        "best_eval_mean": max(r["eval/return_mean"] for r in evals),
+        **selection_figures(evals, threshold),
         "paper_style_best": max(r["eval/paper_style_return"] for r in evals),
         "env_steps": int(sum(result.env_steps_by_phase.values())),
         "env_steps_by_phase": result.env_steps_by_phase,
         "updates": result.updates,
-        "updates_to_solve": updates_to_solve(evals, threshold),
         "wall_s": round(result.wall_s, 2),
         **{k: v for k, v in result.extra.items() if k != "buffer"},
     }

@@ -70,6 +70,7 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
         print(f"[rrt-ray] note: {note}", file=sys.stderr)
     summary = {"name": cfg.run.name, "env": cfg.env.id, "seed": cfg.run.seed, "mode": cfg.run.mode,
                "solved_threshold": ctx.spec.solved_threshold, "eval_episodes": cfg.eval.episodes,
+               "validation_episodes": cfg.eval.validation_episodes,
                "paper_style_seed": cfg.eval.paper_style_seed, "arms": {}, "notes": notes}
     t0 = time.perf_counter()
     started_ray = False

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -11,8 +12,11 @@ from pathlib import Path
 CSV_COLUMNS = [
     "arm", "phase", "updates", "env_steps", "wall_s",
     "eval/return_mean", "eval/return_std", "eval/return_min", "eval/return_max", "eval/episodes",
-    "eval/paper_style_return", "learner/td_loss", "learner/q_mean",
+    "eval/paper_style_return", "eval/val_return_mean", "eval/val_return_std", "eval/val_episodes",
+    "learner/td_loss", "learner/q_mean",
 ]
+VAL_KEY = "eval/val_return_mean"
+"""the validation mean: snapshots are picked on it, never on the test mean they report"""
 
 
 def new_run_dir(out_dir: str, name: str) -> Path:
@@ -57,31 +61,81 @@ class Recorder:
         self._fh.close()
 
 
-def updates_to_solve(rows: list[dict], threshold: float) -> int | None:
+def _val(row: dict) -> float | None:
+    v = row.get(VAL_KEY)
+    return None if v is None or math.isnan(float(v)) else float(v)
+
+
+def select_snapshot(rows: list[dict]) -> dict | None:
+    """The evaluation row with the highest validation mean (ties: the earliest); None without validation."""
+    best = None
     for row in rows:
-        if row["eval/return_mean"] >= threshold:
-            return int(row["updates"])
-    return None
+        v = _val(row)
+        if v is not None and (best is None or v > _val(best)):
+            best = row
+    return best
+
+
+def solve_row(rows: list[dict], threshold: float) -> dict | None:
+    """The first evaluation row whose validation mean reaches the threshold; None if none does."""
+    return next((r for r in rows if _val(r) is not None and _val(r) >= threshold), None)
+
+
+def updates_to_solve(rows: list[dict], threshold: float) -> int | None:
+    row = solve_row(rows, threshold)
+    return None if row is None else int(row["updates"])
+
+
+def selection_figures(rows: list[dict], threshold: float | None) -> dict:
+    """The figures picked on the validation seeds, each reporting the test scores of the row it picked.
+
+    selected_*: the snapshot with the best validation mean; updates_to_solve / solve_test_mean: the first
+    snapshot whose validation mean reaches the threshold. All None when the rows carry no validation mean.
+    """
+    sel = select_snapshot(rows)
+    solved = solve_row(rows, threshold) if threshold is not None else None
+    return {
+        "selected_eval_mean": None if sel is None else float(sel["eval/return_mean"]),
+        "selected_eval_std": None if sel is None else float(sel["eval/return_std"]),
+        "selected_val_mean": None if sel is None else _val(sel),
+        "selected_updates": None if sel is None else int(sel["updates"]),
+        "updates_to_solve": None if solved is None else int(solved["updates"]),
+        "solve_test_mean": None if solved is None else float(solved["eval/return_mean"]),
+    }
+
+
+def _fmt(x, spec: str = ".1f") -> str:
+    return "—" if x is None else format(x, spec)
 
 
 def summary_markdown(summary: dict) -> str:
+    val = summary.get("validation_episodes", 0)
     lines = [
         f"# {summary['name']} — {summary['env']} (seed {summary['seed']})",
         "",
-        f"Evaluator: greedy policy, {summary['eval_episodes']} episodes from fixed seeds, standard rewards; "
-        f"solved at ≥ {summary['solved_threshold']:g}. `paper_style` = best single greedy episode from "
-        f"reset(seed={summary['paper_style_seed']}) under the training reward (not comparable across setups).",
+        f"Evaluator: greedy policy, {summary['eval_episodes']} episodes from fixed test seeds, standard rewards; "
+        f"solved at ≥ {summary['solved_threshold']:g}. "
+        + (f"*selected*: the snapshot with the best mean over {val} separate validation seeds, reported on the test "
+           f"seeds; *updates-to-solve*: the first snapshot whose validation mean reaches the threshold. " if val else
+           "No validation seeds (eval.validation_episodes 0): no snapshot is selected and updates-to-solve is not "
+           "reported. ")
+        + f"`paper_style` = best single greedy episode from reset(seed={summary['paper_style_seed']}) under the "
+        f"training reward (not comparable across setups).",
         "",
-        "| arm | eval return (mean ± std) | best eval mean | env steps (all phases) | updates | updates-to-solve | paper_style best | wall s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| arm | selected eval return (mean ± std) | at updates | final eval return (mean ± std) | env steps (all phases) "
+        "| updates | updates-to-solve (validation) | paper_style best | wall s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for arm, a in summary["arms"].items():
         steps = a["env_steps"]
         detail = " + ".join(f"{k} {v:,}" for k, v in a["env_steps_by_phase"].items())
-        solve = a["updates_to_solve"] if a["updates_to_solve"] is not None else "—"
+        selected = "—" if a.get("selected_eval_mean") is None else (
+            f"{a['selected_eval_mean']:.1f} ± {a['selected_eval_std']:.1f}")
+        solve = "—" if a.get("updates_to_solve") is None else f"{a['updates_to_solve']} (test {a['solve_test_mean']:.1f})"
         lines.append(
-            f"| {arm} | {a['eval_return_mean']:.1f} ± {a['eval_return_std']:.1f} | {a['best_eval_mean']:.1f} | "
-            f"{steps:,} ({detail}) | {a['updates']} | {solve} | {a['paper_style_best']:.1f} | {a['wall_s']:.0f} |"
+            f"| {arm} | {selected} | {_fmt(a.get('selected_updates'), 'd')} | {a['eval_return_mean']:.1f} ± "
+            f"{a['eval_return_std']:.1f} | {steps:,} ({detail}) | {a['updates']} | {solve} | "
+            f"{a['paper_style_best']:.1f} | {a['wall_s']:.0f} |"
         )
     if summary.get("notes"):
         lines += ["", *[f"- {n}" for n in summary["notes"]]]

@@ -94,7 +94,7 @@ def test_paper_mode_distributed_learns(ray_local, tmp_path):
     arm = summary["arms"]["rrt"]
     assert arm["env_steps_by_phase"] == {"guide_pool": 2000, "tree": 1000}  # N split exactly over 2 actors
     assert arm["tree"]["tree/transitions"] == 1000 and arm["tree"]["tree/roots"] == 2
-    assert arm["best_eval_mean"] > 60, arm  # a random policy scores ~22
+    assert arm["selected_eval_mean"] > 60, arm  # a random policy scores ~22
     assert summary["explorer/restarts"] == 0
 
 
@@ -104,7 +104,7 @@ def test_online_mode_distributed_learns(ray_local, tmp_path):
     assert arm["env_steps"] == 1400 and arm["env_steps_by_phase"] == {"warmup": 300, "tree": 1100}
     assert arm["tree"]["tree/transitions"] == 1100 and arm["tree"]["tree/reembeds"] > 10
     assert arm["explorer"]["explorer/weights_lag_max"] > 0  # actors grow while the learner trains
-    assert arm["best_eval_mean"] > 60, arm
+    assert arm["selected_eval_mean"] > 60, arm
 
 
 def test_killed_actor_is_restarted_and_the_run_completes(ray_local, tmp_path, monkeypatch, capfd):

@@ -1,0 +1,104 @@
+"""Selection apart from testing: snapshots are picked on validation seeds and reported on test seeds.
+
+The rows are hand-made; each expected figure is read off them by eye.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rrt_ray.arms.context import ArmResult, arm_summary
+from rrt_ray.config import ConfigError, EnvConfig, EvalConfig, build_config
+from rrt_ray.evaluation.evaluate import Evaluator
+from rrt_ray.evaluation.results import select_snapshot, selection_figures, updates_to_solve
+from rrt_ray.learner import QNetwork
+
+
+def row(updates, test, val, test_std=1.0):
+    return {"updates": updates, "eval/return_mean": test, "eval/return_std": test_std,
+            "eval/val_return_mean": val, "eval/paper_style_return": test}
+
+
+# test mean peaks at 200 (480); validation peaks at 300 and 400 (470, tied); validation first reaches 475 never,
+# 460 first at 100
+ROWS = [row(0, 20, 25), row(100, 300, 460, 9.0), row(200, 480, 450), row(300, 410, 470, 7.0), row(400, 430, 470)]
+
+
+def test_selected_row_is_the_best_validation_mean_earliest_tie():
+    sel = select_snapshot(ROWS)
+    assert sel is ROWS[3]  # 300 and 400 tie at 470: the earliest; not 200, the best test mean
+    f = selection_figures(ROWS, threshold=475)
+    assert (f["selected_updates"], f["selected_eval_mean"], f["selected_eval_std"]) == (300, 410.0, 7.0)
+    assert f["selected_val_mean"] == 470.0
+    assert f["selected_eval_mean"] != max(r["eval/return_mean"] for r in ROWS)
+
+
+def test_solve_is_on_validation_and_reports_that_rows_test_mean():
+    # test reaches 475 at 200, but validation never does
+    f = selection_figures(ROWS, threshold=475)
+    assert f["updates_to_solve"] is None and f["solve_test_mean"] is None
+    # at 455 validation first reaches it at 100, where the test mean is 300 (test would say 200)
+    f = selection_figures(ROWS, threshold=455)
+    assert (f["updates_to_solve"], f["solve_test_mean"]) == (100, 300.0)
+    assert updates_to_solve(ROWS, 455) == 100
+    assert selection_figures(ROWS, threshold=None)["updates_to_solve"] is None
+
+
+def test_no_validation_no_selection():
+    rows = [{k: v for k, v in r.items() if k != "eval/val_return_mean"} for r in ROWS]
+    assert select_snapshot(rows) is None
+    assert set(selection_figures(rows, 100).values()) == {None}  # never falls back to the test seeds
+    nan_rows = [{**r, "eval/val_return_mean": math.nan} for r in ROWS]  # a CSV column left empty
+    assert set(selection_figures(nan_rows, 100).values()) == {None}
+
+
+def test_arm_summary_reports_the_selected_rows_test_scores():
+    s = arm_summary(ArmResult(rows=ROWS, env_steps_by_phase={"tree": 10}, updates=400), threshold=455)
+    assert (s["eval_return_mean"], s["eval_return_std"]) == (430, 1.0)  # the final snapshot, test seeds
+    assert (s["selected_eval_mean"], s["selected_eval_std"], s["selected_updates"]) == (410.0, 7.0, 300)
+    assert (s["updates_to_solve"], s["solve_test_mean"]) == (100, 300.0)
+    assert not any("best" in k and k != "paper_style_best" for k in s)  # no max over test seeds as a result
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"eval.validation_seed_base": 1_000_050},
+     r"^eval.validation_seed_base=1000050: validation seeds 1000050..1000099 overlap the test seeds "
+     r"1000000..1000099; must be >= 1000100$"),
+    ({"eval.validation_seed_base": 999_999, "eval.validation_episodes": 1},
+     r"^eval.validation_seed_base=999999: must be >= eval.seed_base=1000000 \(training resets draw seeds below"),
+    ({"eval.seed_base": 2_000_001}, r"^eval.validation_seed_base=2000000: must be >= eval.seed_base=2000001"),
+    ({"eval.seed_base": 1_999_990, "eval.episodes": 20},
+     r"^eval.validation_seed_base=2000000: validation seeds .* overlap the test seeds 1999990..2000009"),
+    ({"eval.validation_episodes": -1}, r"^eval.validation_episodes=-1: Input should be greater than or equal to 0$"),
+])
+def test_validation_seeds_must_be_disjoint_from_test_and_training(overrides, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        build_config({}, overrides)
+    assert "\n" not in str(err.value)
+
+
+def test_validation_seed_range_edges_allowed():
+    assert build_config({}, {"eval.validation_seed_base": 1_000_100}).eval.validation_seed_base == 1_000_100
+    # no validation set: its base is not checked
+    assert build_config({}, {"eval.validation_episodes": 0, "eval.validation_seed_base": 0}).eval.validation_episodes == 0
+
+
+def test_evaluator_scores_disjoint_validation_seeds_in_one_call():
+    torch.manual_seed(0)
+    weights = QNetwork(4, 2, [16]).get_weights()  # a random-weights greedy policy
+    ev = Evaluator(env_cfg=EnvConfig(id="CartPole-v1"), eval_cfg=EvalConfig(episodes=20, validation_episodes=20))
+    assert ev.val_seeds == list(range(2_000_000, 2_000_020)) and not set(ev.seeds) & set(ev.val_seeds)
+    out = ev(weights)
+    assert out["eval/episodes"] == 20 and out["eval/val_episodes"] == 20
+    assert out["eval/val_return_mean"] != out["eval/return_mean"]  # other start states, other returns
+    # CartPole pays 1 per step: the env steps counted are both sets' returns plus the paper_style episode
+    steps = 20 * (out["eval/return_mean"] + out["eval/val_return_mean"]) + out["eval/paper_style_return"]
+    assert ev.env_steps == pytest.approx(steps)
+    # the test figures are those of the test seeds alone, as before validation existed
+    alone = Evaluator(env_cfg=EnvConfig(id="CartPole-v1"), eval_cfg=EvalConfig(episodes=20, validation_episodes=0))
+    plain = alone(weights)
+    assert "eval/val_return_mean" not in plain
+    assert {k: plain[k] for k in plain} == {k: out[k] for k in plain}
+    assert np.isfinite(out["eval/val_return_std"])
