@@ -81,7 +81,7 @@ def plot_convergence(env: str, groups: dict[str, list[ArmRun]], threshold, title
             if threshold is not None:
                 ax.axhline(threshold, color="0.3", ls="--", lw=1, label=f"solved (≥ {threshold:g})")
             ax.grid(alpha=0.3)
-        ax_u.set(xlabel="gradient updates", ylabel="eval return (greedy, mean over episodes)",
+        ax_u.set(xlabel="gradient updates", ylabel="eval return (greedy, test seeds, mean over episodes)",
                  title="vs gradient updates")
         ax_s.set(xlabel="env steps (all phases)", title="vs env steps (offline arms: one point, all steps before training)")
         ax_s.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))

@@ -18,6 +18,7 @@ import pandas as pd
 import yaml
 
 from rrt_ray.config import ConfigError
+from rrt_ray.evaluation.results import selection_figures
 from rrt_ray.report.common import GRID, STATE_PLANES, ArmRun, _pct, _show
 
 ARM_ORDER = ["rrt", "rllib_rrt", "dqn", "rllib_dqn", "fixed_buffer"]
@@ -115,15 +116,14 @@ def _figures(fig: dict, rows: pd.DataFrame, threshold: float | None) -> dict:
     fig = dict(fig)
     if "eval_return_mean" not in fig and len(own):
         fig["eval_return_mean"] = float(own["eval/return_mean"].iloc[-1])
-    if "best_eval_mean" not in fig and len(own):
-        fig["best_eval_mean"] = float(own["eval/return_mean"].max())
     if "paper_style_best" not in fig and "eval/paper_style_return" in own:
         fig["paper_style_best"] = float(own["eval/paper_style_return"].max())
     if "env_steps" not in fig and len(own):
         fig["env_steps"] = int(own["env_steps"].max())
-    if "updates_to_solve" not in fig and threshold is not None:
-        hit = own[own["eval/return_mean"] >= threshold]
-        fig["updates_to_solve"] = int(hit["updates"].iloc[0]) if len(hit) else None
+    if "selected_eval_mean" not in fig:
+        # a summary without the validation-picked figures (an older run): pick them from the rows' validation
+        # means; rows without any give None, never a figure picked on the test seeds
+        fig.update(selection_figures(own.to_dict("records"), threshold))
     return fig
 
 
@@ -174,12 +174,15 @@ def summarise(group: list[ArmRun]) -> dict:
         win = [x["tree"]["tree/winning_sample_ratio"] for x in f if "tree/winning_sample_ratio" in x.get("tree", {})]
     cov = [b["coverage"] for b in buf if b["coverage"] is not None]
     row = {"n_seeds": len(group), "seeds": " ".join(str(r.seed) for r in group)}
-    for name, key in [("final", "eval_return_mean"), ("best", "best_eval_mean"), ("paper_style_best", "paper_style_best")]:
+    for name, key in [("selected", "selected_eval_mean"), ("final", "eval_return_mean"),
+                      ("paper_style_best", "paper_style_best")]:
         row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([x.get(key) for x in f])
+    row["n_validated"] = sum(x.get("selected_eval_mean") is not None for x in f)
     row["env_steps"] = _mean_std([x.get("env_steps") for x in f])[0]
     row["env_steps_by_phase"] = " + ".join(f"{k} {np.mean(v):,.0f}" for k, v in phases.items())
     row["updates_to_solve_median"] = float(np.median(solved)) if solved else math.nan
     row["n_solved"] = len(solved)
+    row["solve_test_mean"] = _mean_std([x.get("solve_test_mean") for x in f])[0]
     row["winning_ratio"], row["winning_ratio_std"] = _mean_std(win)
     row["coverage"], row["coverage_std"] = _mean_std(cov)
     return row
@@ -214,13 +217,17 @@ def _pm(mean: float, std: float) -> str:
 def markdown_row(row: pd.Series, fields: list[str]) -> list[str]:
     steps = _num(row.env_steps, ",.0f") + (f" ({row.env_steps_by_phase})" if row.env_steps_by_phase else "")
     solve = (f"{row.updates_to_solve_median:g}" if row.n_solved else "—") + f" ({row.n_solved}/{row.n_seeds} solved)"
+    selected = _pm(row.selected_mean, row.selected_std)
+    if row.n_validated < row.n_seeds:  # seeds without validation seeds count as unsolved: say so
+        note = f"{row.n_validated}/{row.n_seeds} seeds with validation"
+        selected, solve = f"{selected} ({note})", f"{solve}; {note}"
     return [row.arm, *[str(row[f]) for f in fields], f"{row.n_seeds} ({row.seeds.replace(' ', ', ')})",
-            _pm(row.final_mean, row.final_std), _num(row.best_mean), steps, solve, _num(row.paper_style_best_mean),
+            selected, _pm(row.final_mean, row.final_std), steps, solve, _num(row.paper_style_best_mean),
             _pct(row.winning_ratio), _pct(row.coverage)]
 
 
-COLUMNS = ["seeds (n)", "final eval return", "best eval mean", "env steps (all phases)", "updates-to-solve",
-           "paper_style best †", "winning-sample ratio", f"coverage ({GRID}×{GRID})"]
+COLUMNS = ["seeds (n)", "selected eval return", "final eval return", "env steps (all phases)",
+           "updates-to-solve (validation)", "paper_style best †", "winning-sample ratio", f"coverage ({GRID}×{GRID})"]
 
 
 def markdown(root: Path, table: pd.DataFrame, grouped, plots: dict, notes: list[str], n_dirs: int) -> str:
@@ -242,11 +249,15 @@ def markdown(root: Path, table: pd.DataFrame, grouped, plots: dict, notes: list[
         for kind, paths in plots.get(env, {}).items():
             lines += [f"![{kind} {p.stem}]({p.name})" for p in paths] + [""]
     lines += [
-        "**Columns.** *final eval return*: each seed's last greedy evaluation (mean over the evaluator's episodes, "
-        "Gymnasium's standard rewards), then mean ± std over seeds; for `rrt` this is the fresh agent trained on the "
-        "forest (the guide's own training shows only in the plots). *best eval mean*: the best evaluation during "
-        "training, mean over seeds. *env steps*: every env step of every phase, mean over seeds. *updates-to-solve*: "
-        "first evaluation at or above the threshold, median over the seeds that solved. † *paper_style best*: the "
+        "**Columns.** Every evaluation scores the greedy policy on two disjoint sets of fixed seeds, Gymnasium's "
+        "standard rewards: *validation* seeds, used only to choose snapshots, and *test* seeds, the only ones "
+        "reported. *selected eval return*: in each seed's run, the evaluation with the best validation mean "
+        "(ties: the earliest); its test mean, then mean ± std over seeds. *final eval return*: each seed's last "
+        "evaluation, test mean, then mean ± std over seeds. For `rrt` both are the fresh agent trained on the "
+        "forest (the guide's own training shows only in the plots). *env steps*: every env step of every phase, "
+        "mean over seeds. *updates-to-solve (validation)*: the first evaluation whose validation mean reaches the "
+        "threshold, median over the seeds that solved (report.csv has the test mean there, `solve_test_mean`). "
+        "† *paper_style best*: the "
         "paper's figure, the best single greedy episode from one fixed start under the training reward; not "
         "comparable across setups. *winning-sample ratio*: share of the buffer's transitions that terminated at the "
         "goal (n/a for CartPole, where termination is failure). *coverage*: share of the cells of a fixed "

@@ -30,6 +30,17 @@ CURVES = {
     ("fixed_buffer", 1, 0): [-200, -195, -190],
     ("fixed_buffer", 1, 1): [-200, -200, -200],
 }
+# the same evaluations' validation means: they pick the selected snapshot and updates-to-solve
+VAL = {
+    ("rrt", 5, 0): [-200, -140, -105],  # selects 200 (test -100); solves at 200
+    ("rrt", 5, 1): [-200, -120, -108],  # selects 200 (test -130, not the best test -105); solves at 200, not 100
+    ("rrt", 1, 0): [-200, -160, -160],  # tie: selects the earliest, 100 (test -170); never solves
+    ("rrt", 1, 1): [-200, -109, -150],  # selects 100 (test -108); solves at 100
+    ("fixed_buffer", 5, 0): [-200, -195, -190],
+    ("fixed_buffer", 5, 1): [-200, -200, -200],  # all tied: selects 0
+    ("fixed_buffer", 1, 0): [-200, -195, -190],
+    ("fixed_buffer", 1, 1): [-200, -200, -200],
+}
 GUIDE = [-200, -180, -170]
 PHASES = {"rrt": {"guide_pool": 500, "tree": 300}, "fixed_buffer": {"random_pool": 300}}
 N = 300  # transitions per buffer
@@ -61,17 +72,24 @@ def write_run(path, k, seed, arms=("rrt", "fixed_buffer")):
     for arm in arms:
         steps = sum(PHASES[arm].values())
         curve = CURVES[(arm, k, seed)]
-        phases = [("guide", GUIDE, 500), ("fresh", curve, steps)] if arm == "rrt" else [("train", curve, steps)]
-        for phase, returns, env_steps in phases:
+        val = VAL[(arm, k, seed)]
+        phases = [("guide", GUIDE, [0] * 3, 500), ("fresh", curve, val, steps)] if arm == "rrt" else [
+            ("train", curve, val, steps)]
+        for phase, returns, val_returns, env_steps in phases:
             rows += [{"arm": arm, "phase": phase, "updates": u, "env_steps": env_steps, "wall_s": 0.1 * u,
                       "eval/return_mean": r, "eval/return_std": 5.0, "eval/return_min": r - 10,
-                      "eval/return_max": r + 10, "eval/episodes": 10, "eval/paper_style_return": r + 20}
-                     for u, r in zip(UPDATES, returns)]
-        solved = [u for u, r in zip(UPDATES, curve) if r >= -110]
+                      "eval/return_max": r + 10, "eval/episodes": 10, "eval/paper_style_return": r + 20,
+                      "eval/val_return_mean": v, "eval/val_return_std": 4.0, "eval/val_episodes": 5}
+                     for u, r, v in zip(UPDATES, returns, val_returns)]
+        sel = int(np.argmax(val))  # the first of equal maxima
+        solved = [i for i, v in enumerate(val) if v >= -110]
         arms_summary[arm] = {
-            "eval_return_mean": curve[-1], "eval_return_std": 5.0, "best_eval_mean": max(curve),
+            "eval_return_mean": curve[-1], "eval_return_std": 5.0, "selected_eval_mean": curve[sel],
+            "selected_eval_std": 5.0, "selected_val_mean": val[sel], "selected_updates": UPDATES[sel],
+            "updates_to_solve": UPDATES[solved[0]] if solved else None,
+            "solve_test_mean": curve[solved[0]] if solved else None,
             "paper_style_best": max(curve) + 20, "env_steps": steps, "env_steps_by_phase": PHASES[arm],
-            "updates": UPDATES[-1], "updates_to_solve": solved[0] if solved else None, "wall_s": 1.0}
+            "updates": UPDATES[-1], "wall_s": 1.0}
         np.savez_compressed(path / "buffers" / f"{arm}.npz", **buffer(arm, k))
     arms_summary["rrt"]["tree"] = {"tree/winning_sample_ratio": 0.1, "tree/nodes": float(N)}
     with open(path / "evaluations.csv", "w", newline="") as fh:
@@ -126,18 +144,23 @@ def test_figures_over_seeds_by_hand(experiment):
     r = table_row(out, "rrt", 5)
     assert r.final_mean == pytest.approx(-115.0)  # (-100 + -130) / 2
     assert r.final_std == pytest.approx(math.sqrt(2 * 15 ** 2))  # sample std of -100, -130 = 21.21
-    assert r.best_mean == pytest.approx(-102.5)  # (-100 + -105) / 2
+    # validation picks updates 200 in both seeds: test -100 and -130 (seed 1's best test, -105, is not reported)
+    assert (r.selected_mean, r.selected_std) == (pytest.approx(-115.0), pytest.approx(math.sqrt(2 * 15 ** 2)))
     assert r.paper_style_best_mean == pytest.approx(-82.5)
-    assert r.env_steps == 800 and r.n_solved == 2 and r.updates_to_solve_median == 150  # median(200, 100)
+    assert r.env_steps == 800 and r.n_solved == 2 and r.updates_to_solve_median == 200  # validation: 200, 200
+    assert r.solve_test_mean == pytest.approx(-115.0)  # the test means at those rows
     assert r.winning_ratio == pytest.approx(0.1)  # 30 of 300 terminated
     assert r.coverage == pytest.approx(10 / 1600)
     r = table_row(out, "rrt", 1)
     assert (r.final_mean, r.final_std) == (pytest.approx(-155.0), pytest.approx(math.sqrt(50)))
+    # seed 0 ties at 100 and 200 (validation -160): the earliest, test -170; seed 1 selects 100, test -108
+    assert (r.selected_mean, r.selected_std) == (pytest.approx(-139.0), pytest.approx(62 / math.sqrt(2)))
     assert r.n_solved == 1 and r.updates_to_solve_median == 100  # only seed 1 solved
     assert r.coverage == pytest.approx(6 / 1600)
     r = table_row(out, "fixed_buffer", 5)
     assert (r.final_mean, r.final_std) == (pytest.approx(-195.0), pytest.approx(math.sqrt(50)))
     assert r.n_solved == 0 and math.isnan(r.updates_to_solve_median)
+    assert (r.selected_mean, r.selected_std) == (pytest.approx(-195.0), pytest.approx(math.sqrt(50)))  # 200; 0 (tie)
     assert r.coverage == pytest.approx(1 / 1600) and r.winning_ratio == 0.0
 
 
@@ -146,9 +169,13 @@ def test_markdown_table_rows(experiment):
     md = (out / "report.md").read_text()
     assert "## MountainCar-v0 (solved at ≥ -110)" in md
     assert "Varies across these runs: `tree.rollout_k` (1, 5)." in md
-    assert ("| rrt | 5 | 2 (0, 1) | -115.0 ± 21.2 | -102.5 | 800 (guide_pool 500 + tree 300) | 150 (2/2 solved) "
+    assert ("| arm | `tree.rollout_k` | seeds (n) | selected eval return | final eval return | env steps (all phases) "
+            "| updates-to-solve (validation) |") in md
+    assert ("| rrt | 1 | 2 (0, 1) | -139.0 ± 43.8 | -155.0 ± 7.1 | 800 (guide_pool 500 + tree 300) | 100 (1/2 solved) "
+            "| -109.0 | 10.0% | 0.375% |") in md
+    assert ("| rrt | 5 | 2 (0, 1) | -115.0 ± 21.2 | -115.0 ± 21.2 | 800 (guide_pool 500 + tree 300) | 200 (2/2 solved) "
             "| -82.5 | 10.0% | 0.625% |") in md
-    assert "| fixed_buffer | 1 | 2 (0, 1) | -195.0 ± 7.1 | -195.0 | 300 (random_pool 300) | — (0/2 solved) " in md
+    assert "| fixed_buffer | 1 | 2 (0, 1) | -195.0 ± 7.1 | -195.0 ± 7.1 | 300 (random_pool 300) | — (0/2 solved) " in md
     assert "trainable_9_0_xyz" in md  # the unfinished trial is named in the notes, not counted
 
 
@@ -207,3 +234,24 @@ def test_no_runs_is_a_one_line_config_error(tmp_path):
         assert str(path) in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(ConfigError, match="no run folders under .*summary.json with config.yaml"):
         report.main(tmp_path / "tune_only")
+
+
+def test_older_summary_is_reselected_on_validation_or_left_blank(tmp_path):
+    """A summary.json without the validation-picked figures: they come from the rows' validation means;
+    rows without any leave them blank. A test-picked updates_to_solve in it is not reported."""
+    run = tmp_path / "old"
+    write_run(run, 5, 1, arms=("rrt",))
+    summary = json.loads((run / "summary.json").read_text())
+    for key in ("selected_eval_mean", "selected_eval_std", "selected_val_mean", "selected_updates", "solve_test_mean"):
+        del summary["arms"]["rrt"][key]
+    summary["arms"]["rrt"].update(best_eval_mean=-105, updates_to_solve=100)  # picked on the test seeds
+    (run / "summary.json").write_text(json.dumps(summary))
+    t = pd.read_csv(report.main(run, out=tmp_path / "a") / "report.csv")
+    assert t["selected_mean"][0] == -130 and t["updates_to_solve_median"][0] == 200  # validation: 200
+
+    rows = pd.read_csv(run / "evaluations.csv").drop(columns=["eval/val_return_mean", "eval/val_return_std"])
+    rows.to_csv(run / "evaluations.csv", index=False)
+    out = report.main(run, out=tmp_path / "b")
+    t = pd.read_csv(out / "report.csv")
+    assert math.isnan(t["selected_mean"][0]) and t["n_solved"][0] == 0 and t["n_validated"][0] == 0
+    assert "| rrt | 1 (1) | — (0/1 seeds with validation) | -130.0 | " in (out / "report.md").read_text()
