@@ -16,7 +16,11 @@ from rrt_ray.config import build_config
 from rrt_ray.tune.sweep import load_sweep, trial_name, trial_overrides
 
 REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std", "eval/return_min",
-               "eval/return_max", "eval/episodes", "eval/paper_style_return", "learner/td_loss")
+               "eval/return_max", "eval/episodes", "eval/paper_style_return", "eval/val_return_mean",
+               "eval/val_return_std", "learner/td_loss")
+"""what each evaluation reports to Tune. Nothing here ranks trials; anything that does (a scheduler, a search
+algorithm, `ResultGrid.get_best_result`, a checkpoint score) should rank on `eval/val_return_mean` (the
+validation seeds), never on `eval/return_mean` (the test seeds it reports)"""
 
 
 def init_ray() -> None:
@@ -94,6 +98,7 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
             run_config=tune.RunConfig(
                 name=name, storage_path=str(storage),
                 failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                # the latest two (no score attribute): they are for retries, not for picking a best snapshot
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
                 verbose=1,
             ),

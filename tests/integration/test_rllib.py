@@ -21,7 +21,8 @@ from rrt_ray.learner import NumpyQ, QNetwork
 pytestmark = pytest.mark.ray
 
 ROW_KEYS = {"arm", "phase", "updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std",
-            "eval/return_min", "eval/return_max", "eval/episodes", "eval/paper_style_return"}
+            "eval/return_min", "eval/return_max", "eval/episodes", "eval/paper_style_return",
+            "eval/val_return_mean", "eval/val_return_std"}
 TINY = {"network": {"hidden": [32, 32]}, "tree": {"n_samples": 300},
         "learner": {"updates": 300, "batch_size": 32, "eval_every": 100}, "eval": {"episodes": 3}}
 

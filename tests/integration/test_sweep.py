@@ -31,15 +31,18 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
         df = result.metrics_dataframe
         keys[result.config["trial"]["arm"]] = {c for c in df.columns if c in REPORT_KEYS or c.startswith("eval/")}
     assert all(k == keys["rrt"] for k in keys.values()), keys
-    assert {"eval/return_mean", "env_steps", "updates"} <= keys["rrt"]
+    assert {"eval/return_mean", "eval/val_return_mean", "env_steps", "updates"} <= keys["rrt"]
 
     # each trial left an ordinary run folder; the report reads them all
     summaries = sorted(experiment.glob("*/run/summary.json"))
     assert len(summaries) == len(ALL_ARMS)
+    for path in summaries:  # every arm's summary picks its snapshot on the validation seeds
+        for arm in json.loads(path.read_text())["arms"].values():
+            assert arm["selected_eval_mean"] is not None and arm["selected_updates"] is not None, path
     out = report.main(experiment)
     table = pd.read_csv(out / "report.csv")
     assert set(table["arm"]) == {"rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"}  # rrt_online is rrt, mode online
-    assert "run.mode" in table.columns
+    assert "run.mode" in table.columns and table["selected_mean"].notna().all()
     pngs = list(out.glob("*.png"))
     assert any(p.name.startswith("convergence_CartPole-v1") for p in pngs)
     assert any(p.name.startswith("coverage_CartPole-v1") for p in pngs)
