@@ -163,7 +163,8 @@ class EvalConfig(_Section):
     """greedy episodes per evaluation on the validation seeds, which pick the selected snapshot and
     updates-to-solve; 0 = no validation set (those figures are then not reported)"""
     validation_seed_base: int = Field(default=2_000_000, ge=0)
-    """validation seeds are validation_seed_base .. +validation_episodes-1: above the test seeds, below no training seed"""
+    """validation seeds are validation_seed_base .. validation_seed_base+validation_episodes-1; they must lie
+    above the test seeds (and so above every training seed)"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 
