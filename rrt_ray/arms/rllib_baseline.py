@@ -292,7 +292,17 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
                      wall_s=time.perf_counter() - t0,
                      extra={"buffer": buffer, "rllib": {"plan": asdict(plan), "q_mapping_rel_err": map_err,
                                                         "config_mismatches": {k: [str(a), str(b)] for k, (a, b)
-                                                                              in checked.items()}}})
+                                                                              in checked.items()},
+                                                        "not_replicated": not_replicated(cfg)}})
+
+
+def not_replicated(cfg: Config) -> list[str]:
+    """Our learner options, set away from their defaults, that RLlib's DQN has no counterpart for."""
+    from rrt_ray.config import LearnerConfig
+
+    default = LearnerConfig()
+    names = ("target", "cql_weight", "target_tau", "lr_schedule", "clip_targets", "tree_leaf")
+    return [f"learner.{k}={getattr(cfg.learner, k)!r}" for k in names if getattr(cfg.learner, k) != getattr(default, k)]
 
 
 def run_arm(ctx) -> ArmResult:
