@@ -56,3 +56,28 @@ def test_same_config_same_numbers(tmp_path):
         with open(out / "evaluations.csv") as fh:
             tables.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(fh)])
     assert tables[0] == tables[1]
+
+
+def test_learning_options_run_end_to_end(tmp_path):
+    """The issue-7 options through the CLI: no guide, expand all, tree bound, CQL, Polyak, cosine lr, clipping."""
+    out = tmp_path / "opts"
+    opts = ["--set", "run.arms=[rrt,fixed_buffer]", "--set", "env.id=MountainCar-v0", "--set", "guide.pool_size=0",
+            "--set", "tree.metric=euclidean_state", "--set", "tree.expand=all", "--set", "tree.n_roots=3",
+            "--set", "learner.target=td_tree_bound", "--set", "learner.tree_leaf=lower_bound",
+            "--set", "learner.cql_weight=0.1", "--set", "learner.target_tau=0.05", "--set", "learner.lr_schedule=cosine",
+            "--set", "learner.clip_targets=true", "--set", "eval.validation_episodes=2"]
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
+                           *TINY, *opts, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rrt = json.loads((out / "summary.json").read_text())["arms"]["rrt"]
+    assert rrt["env_steps_by_phase"] == {"tree": 100} and rrt["env_steps"] == 100  # no guide: the tree's steps only
+    assert rrt["tree"]["tree/roots"] == 3 and rrt["tree"]["tree/branching_mean"] > 2.0  # 3 actions per expanded node
+    assert "selected_eval_mean" in rrt
+
+
+def test_cosine_metric_without_guide_is_refused(tmp_path):
+    out = tmp_path / "bad"
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
+                           "--set", "guide.pool_size=0", "--out", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "guide.pool_size=0" in proc.stderr and not out.exists()

@@ -54,3 +54,29 @@ def test_yaml_file_errors(tmp_path):
     bad.write_text("- a list\n")
     with pytest.raises(ConfigError, match="must hold a mapping"):
         load_config(bad)
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"guide": {"pool_size": 0}}, "guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state'"),
+    ({"learner": {"target": "td_tree_bound"}, "run": {"mode": "online"}},
+     "learner.target='td_tree_bound': tree returns are computed on fixed pools"),
+    ({"learner": {"tree_leaf": "lower_bound"}, "env": {"reward_shaping": "public_code"}},
+     "learner.tree_leaf='lower_bound': needs standard rewards"),
+])
+def test_learning_option_cross_checks(data, message):
+    from rrt_ray.config import build_config
+
+    with pytest.raises(ConfigError) as err:
+        build_config(data)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_tree_returns_refuse_a_stochastic_env(monkeypatch):
+    from rrt_ray.config import build_config
+    from rrt_ray.envs import registry
+
+    spec = registry.get_spec("CartPole-v1")
+    monkeypatch.setitem(registry._REGISTRY, "CartPole-v1", registry.EnvSpec(
+        spec.id, spec.factory, spec.state_dim, spec.solved_threshold, spec.goal_on_termination, deterministic=False))
+    with pytest.raises(ConfigError, match="tree returns need a deterministic env"):
+        build_config({"learner": {"target": "tree_return"}})
