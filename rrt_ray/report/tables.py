@@ -178,6 +178,10 @@ def summarise(group: list[ArmRun]) -> dict:
                       ("paper_style_best", "paper_style_best")]:
         row[f"{name}_mean"], row[f"{name}_std"] = _mean_std([x.get(key) for x in f])
     row["n_validated"] = sum(x.get("selected_eval_mean") is not None for x in f)
+    chosen = [x["selected_eval_mean"] for x in f if x.get("selected_eval_mean") is not None]
+    row["selected_median"] = float(np.median(chosen)) if chosen else math.nan
+    threshold = group[0].threshold
+    row["n_selected_at_threshold"] = sum(v >= threshold for v in chosen) if threshold is not None else math.nan
     row["env_steps"] = _mean_std([x.get("env_steps") for x in f])[0]
     row["env_steps_by_phase"] = " + ".join(f"{k} {np.mean(v):,.0f}" for k, v in phases.items())
     row["updates_to_solve_median"] = float(np.median(solved)) if solved else math.nan
@@ -221,12 +225,15 @@ def markdown_row(row: pd.Series, fields: list[str]) -> list[str]:
     if row.n_validated < row.n_seeds:  # seeds without validation seeds count as unsolved: say so
         note = f"{row.n_validated}/{row.n_seeds} seeds with validation"
         selected, solve = f"{selected} ({note})", f"{solve}; {note}"
+    median = _num(row.selected_median)
+    if row.n_validated and not math.isnan(row.n_selected_at_threshold):
+        median += f" ({int(row.n_selected_at_threshold)}/{row.n_validated} ≥ solved)"
     return [row.arm, *[str(row[f]) for f in fields], f"{row.n_seeds} ({row.seeds.replace(' ', ', ')})",
-            selected, _pm(row.final_mean, row.final_std), steps, solve, _num(row.paper_style_best_mean),
+            selected, median, _pm(row.final_mean, row.final_std), steps, solve, _num(row.paper_style_best_mean),
             _pct(row.winning_ratio), _pct(row.coverage)]
 
 
-COLUMNS = ["seeds (n)", "selected eval return", "final eval return", "env steps (all phases)",
+COLUMNS = ["seeds (n)", "selected eval return", "selected: median over seeds", "final eval return", "env steps (all phases)",
            "updates-to-solve (validation)", "paper_style best †", "winning-sample ratio", f"coverage ({GRID}×{GRID})"]
 
 
@@ -252,7 +259,8 @@ def markdown(root: Path, table: pd.DataFrame, grouped, plots: dict, notes: list[
         "**Columns.** Every evaluation scores the greedy policy on two disjoint sets of fixed seeds, Gymnasium's "
         "standard rewards: *validation* seeds, used only to choose snapshots, and *test* seeds, the only ones "
         "reported. *selected eval return*: in each seed's run, the evaluation with the best validation mean "
-        "(ties: the earliest); its test mean, then mean ± std over seeds. *final eval return*: each seed's last "
+        "(ties: the earliest); its test mean, then mean ± std over seeds; *selected: median*: the median of those "
+        "test means, with how many seeds' selected snapshots reach the solved threshold. *final eval return*: each seed's last "
         "evaluation, test mean, then mean ± std over seeds. For `rrt` both are the fresh agent trained on the "
         "forest (the guide's own training shows only in the plots). *env steps*: every env step of every phase, "
         "mean over seeds. *updates-to-solve (validation)*: the first evaluation whose validation mean reaches the "

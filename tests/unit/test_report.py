@@ -169,13 +169,13 @@ def test_markdown_table_rows(experiment):
     md = (out / "report.md").read_text()
     assert "## MountainCar-v0 (solved at ≥ -110)" in md
     assert "Varies across these runs: `tree.rollout_k` (1, 5)." in md
-    assert ("| arm | `tree.rollout_k` | seeds (n) | selected eval return | final eval return | env steps (all phases) "
+    assert ("| arm | `tree.rollout_k` | seeds (n) | selected eval return | selected: median over seeds | final eval return | env steps (all phases) "
             "| updates-to-solve (validation) |") in md
-    assert ("| rrt | 1 | 2 (0, 1) | -139.0 ± 43.8 | -155.0 ± 7.1 | 800 (guide_pool 500 + tree 300) | 100 (1/2 solved) "
+    assert ("| rrt | 1 | 2 (0, 1) | -139.0 ± 43.8 | -139.0 (1/2 ≥ solved) | -155.0 ± 7.1 | 800 (guide_pool 500 + tree 300) | 100 (1/2 solved) "
             "| -109.0 | 10.0% | 0.375% |") in md
-    assert ("| rrt | 5 | 2 (0, 1) | -115.0 ± 21.2 | -115.0 ± 21.2 | 800 (guide_pool 500 + tree 300) | 200 (2/2 solved) "
+    assert ("| rrt | 5 | 2 (0, 1) | -115.0 ± 21.2 | -115.0 (1/2 ≥ solved) | -115.0 ± 21.2 | 800 (guide_pool 500 + tree 300) | 200 (2/2 solved) "
             "| -82.5 | 10.0% | 0.625% |") in md
-    assert "| fixed_buffer | 1 | 2 (0, 1) | -195.0 ± 7.1 | -195.0 ± 7.1 | 300 (random_pool 300) | — (0/2 solved) " in md
+    assert "| fixed_buffer | 1 | 2 (0, 1) | -195.0 ± 7.1 | -195.0 (0/2 ≥ solved) | -195.0 ± 7.1 | 300 (random_pool 300) | — (0/2 solved) " in md
     assert "trainable_9_0_xyz" in md  # the unfinished trial is named in the notes, not counted
 
 
@@ -254,4 +254,4 @@ def test_older_summary_is_reselected_on_validation_or_left_blank(tmp_path):
     out = report.main(run, out=tmp_path / "b")
     t = pd.read_csv(out / "report.csv")
     assert math.isnan(t["selected_mean"][0]) and t["n_solved"][0] == 0 and t["n_validated"][0] == 0
-    assert "| rrt | 1 (1) | — (0/1 seeds with validation) | -130.0 | " in (out / "report.md").read_text()
+    assert "| rrt | 1 (1) | — (0/1 seeds with validation) | — | -130.0 | " in (out / "report.md").read_text()
