@@ -49,27 +49,39 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     buffer.add(data)  # a fixed pool: slot i holds data[i]
     rng = np.random.default_rng(ctx.seeds.minibatch)
     t0 = time.perf_counter()
-    # tree returns: recomputed whenever the target net (their leaves' bootstrap) changes
-    backup = None if learner.value_target == "td" else SubtreeReturns(
-        node=data.node, parent=data.parent, reward=data.reward, terminated=data.terminated, gamma=cfg.gamma)
-    resync = 1 if cfg.target_tau is not None else cfg.target_update_every
-    returns = None
+    tree = None if learner.value_target == "td" else TreeReturns(data, learner, ctx.q_bounds)
     rows = [ctx.evaluate(arm, phase, learner, env_steps, t0)]
     with ctx.bar(updates, f"{arm}:{phase} updates") as bar:
         for u in range(1, updates + 1):
             batch = buffer.sample(cfg.batch_size, rng)
-            if backup is not None:
-                stale = cfg.tree_leaf == "target_q" and (u - 1) % max(resync, cfg.tree_return_every) == 0
-                if returns is None or stale:
-                    leaf = (learner.max_target_q(data.next_obs) if cfg.tree_leaf == "target_q"
-                            else np.full(len(data), ctx.q_bounds[0]))
-                    returns = backup(leaf).astype(np.float32)
-                batch["tree_return"] = returns[batch["index"]]
+            if tree is not None:
+                batch["tree_return"] = tree.at(batch["index"], update=u - 1)
             metrics = learner.update(batch)
             bar.update(1)
             if u % cfg.eval_every == 0 or u == updates:
                 rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
     return rows
+
+
+class TreeReturns:
+    """Every slot's tree return beside a fixed pool (slot i = data[i]); refreshed whenever the leaves'
+    bootstrap, the target net, has changed (tree_leaf: target_q), computed once for lower-bound leaves."""
+
+    def __init__(self, data: Transitions, learner: DQNLearner, q_bounds):
+        cfg = learner.cfg
+        self.data, self.learner, self.low = data, learner, q_bounds[0] if q_bounds else None
+        self.backup = SubtreeReturns(node=data.node, parent=data.parent, reward=data.reward,
+                                     terminated=data.terminated, gamma=cfg.gamma)
+        copy_every = 1 if cfg.target_tau is not None else cfg.target_update_every
+        self.refresh_every = max(copy_every, cfg.tree_return_every) if cfg.tree_leaf == "target_q" else None
+        self.returns: np.ndarray | None = None
+
+    def at(self, index: np.ndarray, update: int) -> np.ndarray:
+        if self.returns is None or (self.refresh_every and update % self.refresh_every == 0):
+            leaf = (self.learner.max_target_q(self.data.next_obs) if self.refresh_every
+                    else np.full(len(self.data), self.low))
+            self.returns = self.backup(leaf).astype(np.float32)
+        return self.returns[index]
 
 
 # -- the three arms ------------------------------------------------------------------------------
