@@ -40,7 +40,8 @@ class RunConfig(_Section):
 
 class EnvConfig(_Section):
     id: str = "CartPole-v1"
-    """Gymnasium id of a registered restorable env (see rrt_ray.envs.registry)"""
+    """Gymnasium id of a restorable env (see rrt_ray.envs.registry); a plug-in env as `module:EnvId`, whose module
+    is imported first in every process (it must be importable there: installed, or on PYTHONPATH)"""
     max_episode_steps: Optional[int] = Field(default=None, ge=1)
     """time limit for training; None = Gymnasium's own (CartPole 500, Acrobot 500, MountainCar 200)"""
     reward_shaping: Literal["none", "public_code"] = "none"
@@ -303,6 +304,9 @@ def _check_cross_fields(cfg: Config) -> None:
         raise ConfigError(
             f"baselines.epsilon_end={cfg.baselines.epsilon_end}: must be <= baselines.epsilon_start={cfg.baselines.epsilon_start}"
         )
+    if cfg.env.reward_shaping != "none" and not registry.shapes(spec):
+        raise ConfigError(f"env.reward_shaping={cfg.env.reward_shaping!r}: not defined for {cfg.env.id} "
+                          f"(its adapter has no shaping_bonus)")
 
 
 def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Config:

@@ -1,6 +1,11 @@
-"""Environments whose hidden state can be read and restored (the tree needs to branch from any node)."""
+"""Environments whose hidden state can be read and restored (the tree needs to branch from any node).
 
-from rrt_ray.envs.protocol import RestorableEnv, StepResult
+The plug-in API (README, "Plugging in another env"): the `RestorableEnv` protocol, the adapter base
+class `GymnasiumRestorable`, and `register(EnvSpec(...))`; or the restore hooks on the env class.
+"""
+
+from rrt_ray.envs.protocol import GymnasiumRestorable, RestorableEnv, StepResult
 from rrt_ray.envs.registry import EnvSpec, get_spec, make_env, register, registered_ids
 
-__all__ = ["RestorableEnv", "StepResult", "EnvSpec", "get_spec", "make_env", "register", "registered_ids"]
+__all__ = ["RestorableEnv", "StepResult", "GymnasiumRestorable", "EnvSpec", "get_spec", "make_env", "register",
+           "registered_ids"]

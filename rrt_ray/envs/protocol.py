@@ -1,4 +1,10 @@
-"""What the tree needs from an environment, and the Gymnasium-backed implementation of it."""
+"""What the tree needs from an environment, and the Gymnasium-backed implementation of it.
+
+    RestorableEnv        the protocol: every method the tree, the collectors and the evaluator call
+    GymnasiumRestorable  the adapter base class for a Gymnasium env (subclass it, then `register` it)
+    RestorableWrapper    the hooks route: a Gymnasium env class that restores its own state
+    gymnasium_spec       an env's Gymnasium registration, or a ConfigError naming what is missing
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
+
+from rrt_ray.errors import ConfigError
 
 
 class StepResult(NamedTuple):
@@ -18,7 +26,11 @@ class StepResult(NamedTuple):
 
 @runtime_checkable
 class RestorableEnv(Protocol):
-    """An env the tree can branch from: read a hidden state, restore it, observe it, bound it."""
+    """An env the tree can branch from: read a hidden state, restore it, observe it, bound it.
+
+    The forest, the collectors and the evaluator use nothing else. States are float64 vectors of
+    `state_dim` values; an env must not keep (or change in place) an array it is handed.
+    """
 
     n_actions: int
     obs_dim: int
@@ -36,13 +48,53 @@ class RestorableEnv(Protocol):
     def observe(self, state: np.ndarray) -> np.ndarray:
         """The observation the env would emit in hidden state `state`."""
 
+    def observe_many(self, states: np.ndarray) -> np.ndarray:
+        """`observe` for each row of `states` (n, state_dim) -> (n, obs_dim) float32 (random targets)."""
+
+    def sample_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n random hidden states inside (state_low, state_high): the tree's random targets."""
+
+
+def gymnasium_spec(name: str, shown: str | None = None):
+    """Gymnasium's registration of `name` (an id without a module part), with its time limit;
+    a one-line ConfigError naming `shown` (the configured env.id) and what is missing otherwise."""
+    shown = shown or name
+    try:
+        spec = gym.spec(name)
+    except gym.error.Error:
+        raise ConfigError(f"env.id={shown!r}: {name!r} is not registered with Gymnasium; the adapter builds it "
+                          f"with gym.make, so its module must call gymnasium.register(id={name!r}, "
+                          f"entry_point=..., max_episode_steps=N)") from None
+    if spec.max_episode_steps is None:
+        raise ConfigError(f"env.id={shown!r}: Gymnasium registers {name!r} without max_episode_steps; the tree "
+                          f"and the evaluator need its time limit: gymnasium.register(id={name!r}, ..., "
+                          f"max_episode_steps=N)")
+    return spec
+
+
+def overrides(cls: type, method: str) -> bool:
+    """True when `cls` defines `method` itself rather than inheriting GymnasiumRestorable's."""
+    return getattr(cls, method) is not getattr(GymnasiumRestorable, method)
+
+
+def check_adapter_class(cls: type, shown: str, env_id: str | None = None) -> None:
+    """What can be told about an adapter class without building it (config validation runs this)."""
+    if not (env_id if env_id is not None else cls.id):
+        raise ConfigError(f"env.id={shown!r}: adapter {cls.__name__} sets no `id` (the Gymnasium id it wraps)")
+    if not overrides(cls, "observe"):
+        raise ConfigError(f"env.id={shown!r}: adapter {cls.__name__} must implement observe(state) (the "
+                          f"observation in hidden state `state`; the tree embeds its random targets with it)")
+
 
 class GymnasiumRestorable:
-    """A Gymnasium classic-control env driven through its own (unwrapped) dynamics.
+    """A Gymnasium env driven through its own (unwrapped) dynamics, from any restored state.
 
     The time limit is applied here from the restored step count (Gymnasium's TimeLimit wrapper
-    cannot be restored), so `truncated` matches `gym.make(id)` exactly. Subclasses say how the
-    hidden state is written, read and observed, and what the public code's reward shaping was.
+    cannot be restored), so `truncated` matches `gym.make(id)` exactly. A subclass sets `id` (the
+    Gymnasium id), `state_dim`, `default_low`/`default_high` (bounds of the hidden state for random
+    targets), implements `observe(state)`, and overrides `_write_state`/`_read_state` when the
+    hidden state is not the unwrapped env's `state` attribute; `shaping_bonus` only for
+    env.reward_shaping='public_code'. Register it with `rrt_ray.envs.register(EnvSpec(...))`.
     """
 
     id: str = ""
@@ -57,25 +109,55 @@ class GymnasiumRestorable:
         state_low=None,
         state_high=None,
     ):
+        cls = type(self)
+        check_adapter_class(cls, self.id, self.id)
+        gymnasium_spec(self.id)
         wrapped = gym.make(self.id)
         self.env = wrapped.unwrapped
+        self._adopt(self.env)
         self.max_episode_steps = int(max_episode_steps or wrapped.spec.max_episode_steps)
+        if not isinstance(self.env.action_space, gym.spaces.Discrete):
+            raise ConfigError(f"env.id={self.id!r}: needs a Discrete action space "
+                              f"(got {type(self.env.action_space).__name__})")
         self.n_actions = int(self.env.action_space.n)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.state_low = np.asarray(state_low if state_low is not None else self.default_low, np.float64)
         self.state_high = np.asarray(state_high if state_high is not None else self.default_high, np.float64)
+        if self.state_low.shape != (self.state_dim,) or self.state_high.shape != (self.state_dim,):
+            raise ConfigError(f"env.id={self.id!r}: state bounds need {self.state_dim} values each "
+                              f"(got {self.state_low.tolist()} .. {self.state_high.tolist()})")
         if reward_shaping not in ("none", "public_code"):
-            raise ValueError(f"env.reward_shaping={reward_shaping!r}: allowed none, public_code")
+            raise ConfigError(f"env.reward_shaping={reward_shaping!r}: allowed none, public_code")
+        if reward_shaping == "public_code" and not overrides(cls, "shaping_bonus"):
+            raise ConfigError(f"env.reward_shaping='public_code': not defined for {self.id} "
+                              f"(its adapter {cls.__name__} has no shaping_bonus)")
         self.reward_shaping = reward_shaping
         self._shape = reward_shaping == "public_code"
         self._step = self.env.step
+        if not overrides(cls, "_read_state") and not hasattr(self.env, "state"):
+            raise ConfigError(f"env.id={self.id!r}: {type(self.env).__name__} has no `state` attribute; adapter "
+                              f"{cls.__name__} must implement _write_state(state) and _read_state()")
+        self._check_shapes()
+
+    def _adopt(self, env) -> None:
+        """Read facts off the built env before the rest of __init__ uses them (the hooks route)."""
+
+    def _check_shapes(self) -> None:
+        state, obs = self.reset(0)
+        if state.shape != (self.state_dim,):
+            raise ConfigError(f"env.id={self.id!r}: the hidden state read after reset has shape {state.shape}, "
+                              f"expected ({self.state_dim},) (state_dim)")
+        seen = np.asarray(self.observe(state), np.float32)
+        if seen.shape != obs.shape:
+            raise ConfigError(f"env.id={self.id!r}: observe(state) gives shape {seen.shape}, the env's "
+                              f"observation has shape {obs.shape}")
 
     # -- per-env hooks -------------------------------------------------------------------------
     def _write_state(self, state: np.ndarray) -> None:
-        self.env.state = state
+        self.env.state = np.array(state, dtype=np.float64)  # a copy: never the caller's (the forest's) row
 
     def _read_state(self) -> np.ndarray:
-        return np.asarray(self.env.state, dtype=np.float64)
+        return np.array(self.env.state, dtype=np.float64)  # a copy: the env may change its own in place
 
     def shaping_bonus(self, next_state: np.ndarray) -> float:
         raise NotImplementedError(f"env.reward_shaping='public_code' is not defined for {self.id}")
@@ -92,17 +174,18 @@ class GymnasiumRestorable:
         if self._shape:
             reward += self.shaping_bonus(next_state)
         truncated = (elapsed_steps + 1 >= self.max_episode_steps) and not terminated
-        return StepResult(next_state, obs, float(reward), bool(terminated), bool(truncated))
+        return StepResult(next_state, np.asarray(obs, np.float32), float(reward), bool(terminated), bool(truncated))
 
     def observe(self, state: np.ndarray) -> np.ndarray:
-        self._write_state(np.asarray(state, np.float64))
-        return np.asarray(self.env._get_obs() if hasattr(self.env, "_get_obs") else self.env._get_ob(), np.float32)
+        raise ConfigError(f"env.id={self.id!r}: adapter {type(self).__name__} must implement observe(state)")
 
     def sample_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(self.state_low, self.state_high, size=(n, self.state_dim))
 
     def observe_many(self, states: np.ndarray) -> np.ndarray:
-        return np.stack([self.observe(s) for s in states]) if len(states) else np.zeros((0, self.obs_dim), np.float32)
+        if not len(states):
+            return np.zeros((0, self.obs_dim), np.float32)
+        return np.stack([np.asarray(self.observe(s), np.float32) for s in states])
 
 
 class CartPole(GymnasiumRestorable):
@@ -113,7 +196,7 @@ class CartPole(GymnasiumRestorable):
     default_high = (2.4, 10.0, 0.2095, 10.0)
 
     def _write_state(self, state):
-        self.env.state = state
+        self.env.state = np.array(state, np.float64)
         self.env.steps_beyond_terminated = None  # the restored state is a live one
 
     def observe(self, state):
@@ -127,7 +210,7 @@ class MountainCar(GymnasiumRestorable):
     default_high = (0.6, 0.07)
 
     def _write_state(self, state):
-        self.env.state = (state[0], state[1])  # the env keeps a tuple of float64s
+        self.env.state = (float(state[0]), float(state[1]))  # the env keeps a tuple of float64s
 
     def _read_state(self):
         pos, vel = self.env.state
@@ -149,8 +232,9 @@ class Acrobot(GymnasiumRestorable):
     default_high = (3.15, 3.15, 12.566, 28.274)
 
     def observe(self, state):
-        self.env.state = np.asarray(state, np.float64)
-        return self.env._get_ob()
+        # Gymnasium's AcrobotEnv._get_ob, from the state alone
+        s = np.asarray(state, np.float64)
+        return np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]], dtype=np.float32)
 
     def shaping_bonus(self, next_state):
         # public code: +0.01 * tip height
@@ -158,30 +242,37 @@ class Acrobot(GymnasiumRestorable):
 
 
 class RestorableWrapper(GymnasiumRestorable):
-    """Plug-in path for any Gymnasium env whose unwrapped class offers
-    `get_state()`, `set_state(state)`, `observe_state(state)` and `state_bounds` (low, high)."""
+    """The hooks route: a Gymnasium env whose unwrapped class offers `get_state()`,
+    `set_state(state)`, `observe_state(state)` and `state_bounds` (low, high) itself."""
 
     required = ("get_state", "set_state", "observe_state", "state_bounds")
 
     def __init__(self, env_id: str, **kw):
         self.id = env_id
-        probe = gym.make(env_id).unwrapped
-        missing = [name for name in self.required if not hasattr(probe, name)]
-        if missing:
-            raise TypeError(
-                f"env.id={env_id!r} cannot restore state: its env class {type(probe).__name__} lacks "
-                f"{', '.join(missing)} (see README, 'Plugging in another env')"
-            )
-        low, high = probe.state_bounds
-        self.state_dim = len(low)
-        self.default_low, self.default_high = tuple(low), tuple(high)
         super().__init__(**kw)
 
+    def _adopt(self, env):
+        missing = [name for name in self.required if not hasattr(env, name)]
+        if missing:
+            raise ConfigError(
+                f"env.id={self.id!r} cannot restore state: its env class {type(env).__name__} lacks "
+                f"{', '.join(missing)} (see README, 'Plugging in another env')"
+            )
+        try:
+            low, high = (np.asarray(b, np.float64).reshape(-1) for b in env.state_bounds)
+        except (TypeError, ValueError):
+            low = high = None
+        if low is None or len(low) != len(high) or not len(low):
+            raise ConfigError(f"env.id={self.id!r}: {type(env).__name__}.state_bounds must be (low, high), two "
+                              f"equal-length sequences of numbers (got {env.state_bounds!r})")
+        self.state_dim = len(low)
+        self.default_low, self.default_high = tuple(low.tolist()), tuple(high.tolist())
+
     def _write_state(self, state):
-        self.env.set_state(state)
+        self.env.set_state(np.array(state, np.float64))  # a copy: never the forest's own row
 
     def _read_state(self):
-        return np.asarray(self.env.get_state(), np.float64)
+        return np.array(self.env.get_state(), np.float64)
 
     def observe(self, state):
-        return np.asarray(self.env.observe_state(state), np.float32)
+        return np.asarray(self.env.observe_state(np.array(state, np.float64)), np.float32)

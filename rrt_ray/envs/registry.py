@@ -1,14 +1,24 @@
-"""Restorable envs by Gymnasium id, with what the evaluator needs to know about each."""
+"""Restorable envs by Gymnasium id, with what the evaluator needs to know about each.
+
+An env id may carry its module, Gymnasium's own `module:EnvId` form (`rooms_env:Rooms-v0`):
+`get_spec` imports the module first, in whatever process it runs (the driver, every explorer
+actor, every Tune trial, a submitted job), so the module's `gymnasium.register(...)` and
+`rrt_ray.envs.register(...)` calls happen wherever an env is built.
+"""
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from typing import Callable
 
 import gymnasium as gym
 
-from rrt_ray.envs.protocol import Acrobot, CartPole, GymnasiumRestorable, MountainCar, RestorableWrapper
+from rrt_ray.envs.protocol import (Acrobot, CartPole, GymnasiumRestorable, MountainCar, RestorableWrapper,
+                                   check_adapter_class, gymnasium_spec, overrides)
 from rrt_ray.errors import ConfigError
+
+IMPORTABLE = "it must be importable in every process: installed, or on PYTHONPATH / the Ray job's working_dir"
 
 
 @dataclass(frozen=True)
@@ -43,23 +53,82 @@ def registered_ids() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def get_spec(env_id: str) -> EnvSpec:
-    if env_id in _REGISTRY:
-        return _REGISTRY[env_id]
-    if env_id not in gym.registry:
-        raise ConfigError(f"env.id={env_id!r}: unknown env (restorable: {', '.join(registered_ids())})")
-    # a Gymnasium env we have no adapter for: usable only if it offers the restore hooks itself
+def split_env_id(env_id: str) -> tuple[str | None, str]:
+    """`module:EnvId` -> (module, EnvId); a plain id -> (None, id)."""
+    module, sep, name = env_id.rpartition(":")
+    return (module, name) if sep and module else (None, env_id)
+
+
+def import_env_module(env_id: str) -> str:
+    """Import the module part of `env_id` (if any); return the id without it."""
+    module, name = split_env_id(env_id)
+    if module is None:
+        return name
     try:
-        probe = RestorableWrapper(env_id)
-    except TypeError as err:
-        raise ConfigError(str(err)) from None
+        importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        if err.name and (module == err.name or module.startswith(err.name + ".")):
+            raise ConfigError(f"env.id={env_id!r}: cannot import module {module!r} ({err}); {IMPORTABLE}") from None
+        raise ConfigError(f"env.id={env_id!r}: importing module {module!r} failed ({err})") from None
+    except Exception as err:  # the user's module itself raised
+        raise ConfigError(f"env.id={env_id!r}: importing module {module!r} failed "
+                          f"({type(err).__name__}: {err})") from None
+    return name
+
+
+_CHECKED: dict[str, EnvSpec] = {}  # configured env.id (module part included) -> the spec checked for it
+
+
+def get_spec(env_id: str) -> EnvSpec:
+    """The spec of `env_id` (a registered id, a Gymnasium id whose env class has the restore hooks,
+    or either as `module:EnvId`), checked; a one-line ConfigError naming what is missing otherwise."""
+    module, _ = split_env_id(env_id)
+    name = import_env_module(env_id)
+    spec = _REGISTRY.get(name)
+    if spec is not None:
+        if _CHECKED.get(env_id) is not spec:
+            _check_registered(spec, env_id)
+            _CHECKED[env_id] = spec
+        return spec
+    if name in gym.registry:
+        return _hooks_spec(env_id, name)
+    if module is not None:
+        raise ConfigError(f"env.id={env_id!r}: module {module!r} registers no env {name!r}, neither with "
+                          f"Gymnasium (gymnasium.register) nor with rrt_ray (rrt_ray.envs.register)")
+    raise ConfigError(f"env.id={env_id!r}: unknown env (restorable: {', '.join(registered_ids())}; a plug-in "
+                      f"env is named 'module:EnvId' so that every process imports its module)")
+
+
+def _check_registered(spec: EnvSpec, env_id: str) -> None:
+    """An adapter registered with rrt_ray: its class is complete and Gymnasium knows its id, with a time limit."""
+    factory = spec.factory
+    if isinstance(factory, type) and issubclass(factory, GymnasiumRestorable):
+        check_adapter_class(factory, env_id)
+        gymnasium_spec(factory.id, shown=env_id)
+        if factory.state_dim != spec.state_dim:
+            raise ConfigError(f"env.id={env_id!r}: EnvSpec.state_dim={spec.state_dim} but adapter "
+                              f"{factory.__name__}.state_dim={factory.state_dim}")
+
+
+def _hooks_spec(env_id: str, name: str) -> EnvSpec:
+    """A Gymnasium env we have no adapter for: usable only if its class offers the restore hooks.
+
+    Read off the env class too: `solved_threshold` (default: Gymnasium's reward_threshold, else
+    never solved), `goal_on_termination` (default True) and `deterministic` (default False)."""
+    try:
+        probe = RestorableWrapper(name)
+    except ConfigError as err:
+        raise ConfigError(str(err).replace(f"env.id={name!r}", f"env.id={env_id!r}", 1)) from None
     except Exception as err:  # the env itself failed to build
-        raise ConfigError(f"env.id={env_id!r}: could not be built ({err})") from None
+        raise ConfigError(f"env.id={env_id!r}: could not be built ({type(err).__name__}: {err})") from None
+    threshold = getattr(probe.env, "solved_threshold", None)
+    if threshold is None:
+        threshold = gym.spec(name).reward_threshold
     spec = EnvSpec(
-        env_id,
-        lambda **kw: RestorableWrapper(env_id, **kw),
+        name,
+        lambda **kw: RestorableWrapper(name, **kw),
         probe.state_dim,
-        float(getattr(probe.env, "solved_threshold", float("inf"))),
+        float("inf") if threshold is None else float(threshold),
         bool(getattr(probe.env, "goal_on_termination", True)),
         bool(getattr(probe.env, "deterministic", False)),
     )
@@ -67,15 +136,31 @@ def get_spec(env_id: str) -> EnvSpec:
     return spec
 
 
+def shapes(spec: EnvSpec) -> bool:
+    """True when the env's adapter defines the public code's reward shaping (env.reward_shaping)."""
+    f = spec.factory
+    return isinstance(f, type) and issubclass(f, GymnasiumRestorable) and overrides(f, "shaping_bonus")
+
+
 def make_env(env_cfg) -> GymnasiumRestorable:
-    """Build the training env from an `EnvConfig`."""
+    """Build the training env from an `EnvConfig` (its module imported first, when env.id names one)."""
     spec = get_spec(env_cfg.id)
-    return spec.factory(
-        max_episode_steps=env_cfg.max_episode_steps,
-        reward_shaping=env_cfg.reward_shaping,
-        state_low=env_cfg.state_low,
-        state_high=env_cfg.state_high,
-    )
+    try:
+        return spec.factory(
+            max_episode_steps=env_cfg.max_episode_steps,
+            reward_shaping=env_cfg.reward_shaping,
+            state_low=env_cfg.state_low,
+            state_high=env_cfg.state_high,
+        )
+    except ConfigError as err:
+        raise ConfigError(_shown(str(err), spec.id, env_cfg.id)) from None
+    except Exception as err:  # the adapter or the env itself failed to build
+        raise ConfigError(f"env.id={env_cfg.id!r}: could not be built ({type(err).__name__}: {err})") from None
+
+
+def _shown(message: str, name: str, env_id: str) -> str:
+    """An adapter's message names its bare Gymnasium id; say the configured env.id instead."""
+    return message.replace(f"env.id={name!r}", f"env.id={env_id!r}", 1) if name != env_id else message
 
 
 def q_bounds(spec: EnvSpec, gamma: float, reward_shaping: str) -> tuple[float, float] | None:
