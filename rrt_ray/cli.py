@@ -1,4 +1,4 @@
-"""Command line: `rrt-ray run | sweep | report`, and `rrt-ray --version`."""
+"""Command line: `rrt-ray run | sweep | report | configs`, and `rrt-ray --version`."""
 
 from __future__ import annotations
 
@@ -26,14 +26,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"rrt-ray {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the paper's protocol (and baselines) for one config")
-    r.add_argument("config", nargs="?", help="YAML config, e.g. configs/cartpole_quick.yaml")
+    r.add_argument("config", nargs="?",
+                   help="YAML config, or a shipped config's name (e.g. cartpole_quick, best/cartpole; see `rrt-ray configs`)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set tree.rollout_k=10 (repeatable)")
     r.add_argument("--out", help="results folder (default: <run.out_dir>/<run.name>-<timestamp>)")
     r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
     r.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     s = sub.add_parser("sweep", help="run a sweep file's trials with Ray Tune")
-    s.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/quick_k.yaml")
+    s.add_argument("sweep", help="sweep YAML, or a shipped sweep's name (e.g. quick_k; see `rrt-ray configs`)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override applied to every trial (repeatable)")
     s.add_argument("--out", help="Tune storage folder (default: the sweep's out_dir, results/sweeps)")
@@ -42,13 +43,14 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="tables and plots from a run or sweep folder")
     rep.add_argument("dir", help="a run folder or a Tune experiment folder")
     rep.add_argument("--out", help="where to write (default: DIR/report)")
+    sub.add_parser("configs", help="list the shipped configs and sweeps by name")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": _run, "sweep": _sweep, "report": _report}[args.command](args)
+        return {"run": _run, "sweep": _sweep, "report": _report, "configs": _configs}[args.command](args)
     except ConfigError as err:
         print(f"rrt-ray: error: {err}", file=sys.stderr)
         raise SystemExit(2)
@@ -105,6 +107,29 @@ def _report(args) -> int:
     print((out / "report.md").read_text())
     print(f"report: {out}")
     return 0
+
+
+def _configs(args) -> int:
+    from rrt_ray.config import CONFIGS_DIR, shipped_configs
+
+    names = shipped_configs()
+    if not names:
+        raise ConfigError(f"configs: no shipped configs found in {CONFIGS_DIR} (a broken install?)")
+    width = max(len(n) for n in names)
+    print(f"shipped configs ({CONFIGS_DIR.resolve()}); run one by name: rrt-ray run NAME, rrt-ray sweep NAME")
+    for name, path in names.items():
+        print(f"  {name:<{width}}  {_first_comment(path)}")
+    return 0
+
+
+def _first_comment(path, limit: int = 100) -> str:
+    for line in path.read_text().splitlines():
+        if line.startswith("#"):
+            text = line.lstrip("#").strip()
+            return text if len(text) <= limit else text[: limit - 3] + "..."
+        if line.strip():
+            break
+    return ""
 
 
 if __name__ == "__main__":

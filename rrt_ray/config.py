@@ -309,10 +309,42 @@ def _check_cross_fields(cfg: Config) -> None:
                           f"(its adapter has no shaping_bonus)")
 
 
+CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
+"""the shipped configs (package data; in a checkout, a link to the top-level configs/ folder)"""
+
+
+def shipped_configs() -> dict[str, Path]:
+    """Every shipped config by name: `cartpole_quick`, `best/cartpole`, `sweeps/quick_k` -> its file."""
+    if not CONFIGS_DIR.is_dir():
+        return {}
+    return {p.relative_to(CONFIGS_DIR).with_suffix("").as_posix(): p for p in sorted(CONFIGS_DIR.rglob("*.yaml"))}
+
+
+def resolve_config(ref: str | Path, kind: str = "config") -> Path:
+    """A config (kind 'config') or sweep (kind 'sweep') file: `ref` itself when it is a file, else the
+    shipped one it names (`cartpole_quick` = configs/cartpole_quick.yaml, `best/cartpole`, or a bare name
+    found in one sub-folder; a sweep name looks in sweeps/ first, a config name never does)."""
+    path = Path(ref)
+    if path.is_file():
+        return path
+    names = shipped_configs()
+    key = path.as_posix().removesuffix(".yaml").removeprefix("configs/")
+    if key in names:
+        return names[key]
+    found = [n for n in names if "/" in n and n.rsplit("/", 1)[1] == key]
+    sweeps = [n for n in found if n.startswith("sweeps/")]
+    found = (sweeps or found) if kind == "sweep" else [n for n in found if n not in sweeps]
+    if len(found) == 1:
+        return names[found[0]]
+    if found:
+        raise ConfigError(f"{kind}: {str(ref)!r} is ambiguous: {', '.join(found)}")
+    raise ConfigError(f"{kind}: {str(ref)!r} not found, neither a file nor a shipped {kind} name "
+                      f"(`rrt-ray configs` lists the names)")
+
+
 def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Config:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config: file {str(path)!r} not found")
+    """Load a config file, or a shipped config by name (see `resolve_config`), with overrides."""
+    path = resolve_config(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as err:

@@ -21,7 +21,7 @@ from typing import Any, Literal, Optional
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from rrt_ray.config import ConfigError, _format_error, build_config
+from rrt_ray.config import ConfigError, _format_error, build_config, resolve_config
 
 SweepArm = Literal["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
 TREE_ARMS = {"rrt", "rrt_online", "rllib_rrt"}
@@ -32,7 +32,8 @@ class SweepConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     base: str
-    """config every trial starts from (relative to the sweep file's folder or the working directory)"""
+    """config every trial starts from (relative to the sweep file's folder or the working directory, or a shipped
+    config's name)"""
     name: Optional[str] = None
     """experiment name; default: the sweep file's stem"""
     arms: list[SweepArm] = Field(min_length=1)
@@ -68,14 +69,16 @@ def resolve_base(sweep_path: Path, base: str) -> Path:
     for candidate in (sweep_path.parent / base, Path(base)):
         if candidate.is_file():
             return candidate.resolve()
-    raise ConfigError(f"base={base!r}: config file not found (looked beside {sweep_path} and in the working directory)")
+    try:
+        return resolve_config(base).resolve()  # a shipped config's name
+    except ConfigError:
+        raise ConfigError(f"base={base!r}: config file not found (looked beside {sweep_path}, in the working "
+                          f"directory and among the shipped configs)") from None
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tuple[SweepConfig, dict, list[dict]]:
     """Validate a sweep file; return it, the base config data, and the expanded trial list."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"sweep: file {str(path)!r} not found")
+    path = resolve_config(path, kind="sweep")
     data = yaml.safe_load(path.read_text()) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"sweep: {path} must hold a mapping")
