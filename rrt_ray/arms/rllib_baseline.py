@@ -12,6 +12,7 @@ Weights are mapped in `rllib_weights.py`; it, this module and `rllib_rrt.py` alo
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -27,6 +28,7 @@ from rrt_ray.arms.rllib_weights import (MODULE_ID, initial_weights, learner_weig
                                         replay_contents, seed_replay)
 from rrt_ray.config import Config, ConfigError
 from rrt_ray.envs import make_env
+from rrt_ray.envs.registry import import_env_module, split_env_id
 from rrt_ray.evaluation.evaluate import Evaluator
 
 NEVER = 10**9  # an evaluation_interval (in iterations) that is never reached
@@ -85,17 +87,28 @@ def epsilon_schedule(cfg: Config, total_env_steps: int) -> list[tuple[float, flo
 
 # -- the config ------------------------------------------------------------------------------------
 def _env(cfg: Config) -> tuple[str, dict]:
-    """RLlib's env: the Gymnasium id (plus our time limit), or a registered creator that adds the shaping."""
+    """RLlib's env: the Gymnasium id (plus our time limit), or a registered creator.
+
+    A creator is registered (under a name of ours) when the training reward is shaped, and for a plug-in
+    env named `module:EnvId`: RLlib would read an id with a dot in it as a class path, and the creator
+    imports the module in whichever process RLlib builds the env in (its env runners, a Tune trial).
+    """
     e = cfg.env
     kwargs = {"max_episode_steps": e.max_episode_steps} if e.max_episode_steps else {}
-    if e.reward_shaping == "none":
+    module, _ = split_env_id(e.id)
+    if e.reward_shaping == "none" and module is None:
         return e.id, kwargs
     from ray.tune.registry import register_env
 
     name = f"rrt_ray/{e.id}/{e.reward_shaping}/{e.max_episode_steps}"
-    env_cfg = e.model_dump()
-    register_env(name, lambda _ctx: PublicCodeShaping(gym.make(e.id, **kwargs), env_cfg))
+    register_env(name, functools.partial(_make_gym_env, env_cfg=e.model_dump(), kwargs=kwargs))
     return name, {}
+
+
+def _make_gym_env(_ctx, *, env_cfg: dict, kwargs: dict) -> gym.Env:
+    """The Gymnasium env RLlib samples, built in RLlib's process: the module part of env.id imported first."""
+    env = gym.make(import_env_module(env_cfg["id"]), **kwargs)
+    return PublicCodeShaping(env, env_cfg) if env_cfg["reward_shaping"] != "none" else env
 
 
 class PublicCodeShaping(gym.Wrapper):
