@@ -277,3 +277,27 @@ def test_tiny_sweep_via_job_submit_matches_direct_sweep(head, tmp_path):
                        capture_output=True, text=True, timeout=SUBMIT_TIMEOUT_S, cwd=REPO, env=env)
     assert d.returncode == 0, d.stderr[-4000:]
     assert (direct_out / "tiny" / "report" / "report.csv").read_text() == job_table
+
+
+# A plug-in env by `module:EnvId` (examples/rooms_env.py), tiny: the job's driver and its explorer actor
+# both import the module, found through the job's PYTHONPATH (relative to the uploaded working_dir).
+ROOMS_TINY = ["tree.n_samples=100", "learner.updates=20", "learner.eval_every=10", "learner.batch_size=32",
+              "eval.episodes=2", "eval.validation_episodes=2", "network.hidden=[32]", "explorer.grow_chunk=25",
+              "explorer.num_actors=1"]
+
+
+@pytest.mark.ray
+def test_plugin_env_by_module_id_via_job_submit(head, tmp_path):
+    out = tmp_path / "rooms"
+    runtime_env = {**RUNTIME_ENV, "env_vars": {**RUNTIME_ENV["env_vars"], "PYTHONPATH": "examples"}}
+    submission_id = f"rrt-ray-rooms-{int(time.time() * 1000)}"
+    sets = [a for kv in ROOMS_TINY for a in ("--set", kv)]
+    r = _ray(head, "job", "submit", "--address", head.dashboard_url, "--submission-id", submission_id,
+             "--working-dir", str(REPO), "--runtime-env-json", json.dumps(runtime_env), "--",
+             "rrt-ray", "run", "examples/rooms.yaml", *sets, "--out", str(out), timeout=SUBMIT_TIMEOUT_S)
+    log = f"exit {r.returncode}\n--- stdout ---\n{r.stdout[-4000:]}\n--- stderr ---\n{r.stderr[-4000:]}"
+    assert r.returncode == 0, log
+    assert f"Job '{submission_id}' succeeded" in r.stdout, log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env"] == "rooms_env:Rooms-v0" and summary["explorer/restarts"] == 0
+    assert summary["arms"]["rrt"]["tree"]["tree/transitions"] == 100
