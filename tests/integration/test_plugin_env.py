@@ -72,7 +72,26 @@ def test_rooms_by_module_id_in_a_two_trial_sweep_with_rllib(tmp_path):
     assert (tmp_path / "out" / "rooms_sweep" / "report" / "report.csv").is_file()
 
 
-def test_rllib_gets_a_creator_that_imports_the_module(monkeypatch):
+@pytest.fixture
+def dotted_rooms(monkeypatch):
+    """examples/ importable as `examples.rooms_env`; its registration and modules removed afterwards."""
+    import gymnasium as gym
+
+    from rrt_ray.envs import registry
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    before, ours = set(gym.registry), dict(registry._REGISTRY)
+    yield "examples.rooms_env:Rooms-v0"
+    for key in set(gym.registry) - before:
+        del gym.registry[key]
+    registry._REGISTRY.clear()
+    registry._REGISTRY.update(ours)
+    registry._CHECKED.clear()
+    for name in ("examples.rooms_env", "examples"):
+        sys.modules.pop(name, None)
+
+
+def test_rllib_gets_a_creator_that_imports_the_module(dotted_rooms):
     """RLlib reads an env id with a dot in it as a class path: a module id goes to RLlib as a registered
     creator, which imports the module (here one with a dot in its name) wherever RLlib builds the env."""
     from ray.tune.registry import ENV_CREATOR, _global_registry
@@ -80,8 +99,7 @@ def test_rllib_gets_a_creator_that_imports_the_module(monkeypatch):
     from rrt_ray.arms import rllib_baseline as rb
     from rrt_ray.config import build_config
 
-    monkeypatch.syspath_prepend(str(ROOT))  # `examples.rooms_env`, a dotted module name
-    cfg = build_config({"env": {"id": "examples.rooms_env:Rooms-v0"}})
+    cfg = build_config({"env": {"id": dotted_rooms}})
     name, env_config = rb._env(cfg)
     assert name != cfg.env.id and env_config == {}
     env = _global_registry.get(ENV_CREATOR, name)({})
