@@ -116,9 +116,12 @@ def _configs(args) -> int:
     if not names:
         raise ConfigError(f"configs: no shipped configs found in {CONFIGS_DIR} (a broken install?)")
     width = max(len(n) for n in names)
-    print(f"shipped configs ({CONFIGS_DIR.resolve()}); run one by name: rrt-ray run NAME, rrt-ray sweep NAME")
-    for name, path in names.items():
-        print(f"  {name:<{width}}  {_first_comment(path)}")
+    lines = [f"shipped configs ({CONFIGS_DIR.resolve()}); run one by name: rrt-ray run NAME, rrt-ray sweep NAME"]
+    lines += [f"  {name:<{width}}  {_first_comment(path)}" for name, path in names.items()]
+    try:
+        print("\n".join(lines), flush=True)
+    except BrokenPipeError:  # `rrt-ray configs | head`: the reader has what it wanted
+        sys.stdout = None
     return 0
 
 
