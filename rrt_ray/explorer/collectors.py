@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from rrt_ray.envs import make_env
+from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.types import Transitions
 
@@ -30,8 +31,7 @@ class _EpisodeCollector:
         self.episode_returns: list[float] = []
         self._return = 0.0
         # state ids: a random 31-bit namespace per collector, a running count below it
-        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        self._id_base = (int(ss.generate_state(1, np.uint32)[0]) >> 1) << 32
+        self._id_base = id_base(seed)
         self._ids = 0
         self._state_id = 0
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from rrt_ray.envs import make_env
+from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.tree import Forest, guidance
 from rrt_ray.types import Transitions
@@ -23,8 +24,7 @@ class Explorer:
                  activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
         self.env = make_env(env_cfg)
         self.cfg = tree_cfg
-        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        self.rng = np.random.default_rng(ss)
+        self.rng = np.random.default_rng(seed)
         self.reset_seed_limit = reset_seed_limit  # evaluation seeds start here; training resets stay below
         self.goal_on_termination = goal_on_termination
         self.activation = activation
@@ -34,8 +34,7 @@ class Explorer:
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
                              capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
                              score_dtype=tree_cfg.score_dtype,
-                             # node ids: a random 31-bit namespace per explorer (forests of several workers merge)
-                             id_base=(int(ss.generate_state(1, np.uint32)[0]) >> 1) << 32)
+                             id_base=id_base(seed))
         self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
