@@ -56,6 +56,9 @@ class NetworkConfig(_Section):
     hidden: list[int] = Field(default_factory=lambda: [256, 256], min_length=1)
     """hidden layer sizes of the Q-network MLP (paper: [256, 256])"""
     activation: Literal["relu", "tanh"] = "relu"
+    input_norm: Literal["none", "obs_bounds"] = "none"
+    """obs_bounds: scale each observation dimension the env's observation space bounds onto [-1, 1] inside the
+    network (unbounded dimensions pass unscaled); none = raw observations (the paper)"""
 
     @model_validator(mode="after")
     def _positive(self):

@@ -61,6 +61,8 @@ class Context:
         self.spec = get_spec(cfg.env.id)
         probe = make_env(cfg.env)
         self.obs_dim, self.n_actions = probe.obs_dim, probe.n_actions
+        space = probe.env.observation_space
+        self.obs_bounds = (np.asarray(space.low, np.float64).reshape(-1), np.asarray(space.high, np.float64).reshape(-1))
         self.seeds = Seeds.from_root(cfg.run.seed)
         self.evaluator = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
         self.recorder = recorder
@@ -73,7 +75,7 @@ class Context:
     def new_learner(self, value_target: str | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
                           learner_cfg=self.cfg.learner, seed=self.seeds.learner_init, q_bounds=self.q_bounds,
-                          value_target=value_target)
+                          value_target=value_target, input_bounds=self.obs_bounds)
 
     def bar(self, total: int, desc: str):
         from tqdm.auto import tqdm

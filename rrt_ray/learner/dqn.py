@@ -46,15 +46,20 @@ def cql_penalty(q_all: torch.Tensor, q_taken: torch.Tensor) -> torch.Tensor:
 
 class DQNLearner:
     def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int,
-                 q_bounds: tuple[float, float] | None = None, value_target: str | None = None):
+                 q_bounds: tuple[float, float] | None = None, value_target: str | None = None,
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None):
         """q_bounds: (lowest, highest) return the rewards allow, if known; tracked, and clips targets
-        when learner.clip_targets is on. value_target: overrides learner.target (circular buffers: td)."""
+        when learner.clip_targets is on. value_target: overrides learner.target (circular buffers: td).
+        input_bounds: the observation space's (low, high), used when network.input_norm is obs_bounds."""
         torch.manual_seed(seed)
         self.cfg = learner_cfg
         self.value_target = value_target or learner_cfg.target
         self.activation = network_cfg.activation
-        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation)
-        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation)
+        bounds = input_bounds if network_cfg.input_norm == "obs_bounds" else None
+        if network_cfg.input_norm == "obs_bounds" and bounds is None:
+            raise ValueError("network.input_norm=obs_bounds needs the observation space's bounds")
+        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds)
+        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds)
         self.target.load_state_dict(self.q.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=learner_cfg.lr)

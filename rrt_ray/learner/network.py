@@ -12,9 +12,29 @@ from torch import nn
 Weights = dict[str, np.ndarray]
 
 
+def input_affine(low, high, obs_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offset, scale) mapping each bounded observation dimension onto [-1, 1]; unbounded ones pass."""
+    low = np.broadcast_to(np.asarray(low, np.float64), (obs_dim,))
+    high = np.broadcast_to(np.asarray(high, np.float64), (obs_dim,))
+    bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
+    offset = np.where(bounded, (low + high) / 2, 0.0)
+    scale = np.where(bounded, 2.0 / np.where(bounded, high - low, 1.0), 1.0)
+    return offset.astype(np.float32), scale.astype(np.float32)
+
+
 class QNetwork(nn.Module):
-    def __init__(self, obs_dim: int, n_actions: int, hidden: list[int], activation: str = "relu"):
+    """MLP Q-network. With `input_bounds` the inputs are scaled onto [-1, 1] inside the module (a
+    velocity of 0.07 and a position of 1.2 then weigh alike); `get_weights` folds that scaling into the
+    first layer, so every consumer (explorers, evaluator, RLlib) sees a plain MLP on raw observations."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: list[int], activation: str = "relu",
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__()
+        offset, scale = input_affine(*input_bounds, obs_dim) if input_bounds is not None else (
+            np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32))
+        self.register_buffer("input_offset", torch.as_tensor(offset), persistent=False)
+        self.register_buffer("input_scale", torch.as_tensor(scale), persistent=False)
+        self.scaled = input_bounds is not None
         act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
         layers: list[nn.Module] = []
         width = obs_dim
@@ -26,13 +46,28 @@ class QNetwork(nn.Module):
         self.activation = activation
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.scaled:
+            obs = (obs - self.input_offset) * self.input_scale
         return self.net(obs)
 
     def get_weights(self) -> Weights:
-        return {k: v.detach().cpu().numpy().copy() for k, v in self.state_dict().items()}
+        """The function on raw observations: W' = W diag(s), b' = b - W' o."""
+        weights = {k: v.detach().cpu().numpy().copy() for k, v in self.state_dict().items()}
+        if self.scaled:
+            w, b = weights["net.0.weight"], weights["net.0.bias"]
+            w_raw = (w.astype(np.float64) * self.input_scale.numpy()[None, :])
+            weights["net.0.bias"] = (b - w_raw @ self.input_offset.numpy()).astype(b.dtype)
+            weights["net.0.weight"] = w_raw.astype(w.dtype)
+        return weights
 
     def set_weights(self, weights: Weights) -> None:
-        self.load_state_dict({k: torch.as_tensor(np.array(v)) for k, v in weights.items()})
+        """Inverse of `get_weights`."""
+        weights = {k: np.array(v) for k, v in weights.items()}
+        if self.scaled:
+            w_raw, b_raw = weights["net.0.weight"], weights["net.0.bias"]
+            weights["net.0.bias"] = (b_raw + w_raw.astype(np.float64) @ self.input_offset.numpy()).astype(b_raw.dtype)
+            weights["net.0.weight"] = (w_raw.astype(np.float64) / self.input_scale.numpy()[None, :]).astype(w_raw.dtype)
+        self.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
 
 
 class NumpyQ:

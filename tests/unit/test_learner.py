@@ -135,3 +135,36 @@ def test_value_target_override_keeps_circular_buffers_on_td():
                       value_target="td").value_target == "td"
     with pytest.raises(ValueError, match="tree_return"):
         lr.update(_batch())  # a fixed-pool learner without tree returns in its batch is a bug, not a silent td
+
+
+def test_input_norm_scales_bounded_dims_and_exports_a_plain_mlp():
+    from rrt_ray.learner.network import input_affine
+
+    offset, scale = input_affine([-1.2, -0.07, -np.inf], [0.6, 0.07, np.inf], 3)
+    np.testing.assert_allclose(offset, [-0.3, 0.0, 0.0], atol=1e-7)
+    np.testing.assert_allclose(scale, [2 / 1.8, 2 / 0.14, 1.0], rtol=1e-6)  # unbounded: passes unscaled
+    bounds = (np.array([-1.2, -0.07, -np.inf]), np.array([0.6, 0.07, np.inf]))
+    net = QNetwork(3, 3, [16, 16], "relu", bounds)
+    x = np.random.default_rng(0).uniform([-1.2, -0.07, -5], [0.6, 0.07, 5], (64, 3)).astype(np.float32)
+    inside = net(torch.as_tensor(x)).detach().numpy()
+    raw = net.net(torch.as_tensor((x - offset) * scale)).detach().numpy()
+    np.testing.assert_allclose(inside, raw)  # forward scales the inputs first
+    exported = net.get_weights()
+    np.testing.assert_allclose(NumpyQ(exported)(x), inside, atol=1e-5)  # folded into the first layer
+    again = QNetwork(3, 3, [16, 16], "relu", bounds)
+    again.set_weights(exported)  # the inverse: the same internal parameters back
+    for a, b in zip(net.parameters(), again.parameters()):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), atol=1e-5)
+
+
+def test_input_norm_changes_learning_not_the_function_class():
+    cfg = Config(network={"hidden": [8], "input_norm": "obs_bounds"})
+    bounds = (np.array([-1.0, -0.1]), np.array([1.0, 0.1]))
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0,
+                         input_bounds=bounds)
+    assert learner.q.scaled and learner.target.scaled
+    with pytest.raises(ValueError, match="input_norm"):
+        DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
+    plain = DQNLearner(obs_dim=2, n_actions=2, network_cfg=Config().network, learner_cfg=cfg.learner, seed=0,
+                       input_bounds=bounds)
+    assert not plain.q.scaled  # the default ignores the bounds: the paper's raw inputs
