@@ -2,7 +2,8 @@
 # budget: 50,000 env steps per arm, every phase counted. Chosen on the validation seeds of seed 0 among
 # the candidates in docs/reproduction.md; reported on the test seeds over seeds 0-4.
 # The tree: classic RRT (euclidean_state) with no guide, expand: all, K = 5. The learner: offline double
-# DQN, targets clipped to [-1/(1-gamma), 0], evaluated every 200 updates so validation can pick the snapshot.
+# DQN on observations scaled onto [-1, 1] (network.input_norm), targets clipped to [-1/(1-gamma), 0],
+# 6,000 updates, evaluated every 200 updates so validation can pick the snapshot.
 run:
   name: mountaincar_best
   seed: 0
@@ -11,11 +12,12 @@ env:
   id: MountainCar-v0
 network:
   hidden: [256, 256]
+  input_norm: obs_bounds
 learner:
   lr: 1.0e-3
   gamma: 0.99
   batch_size: 1024
-  updates: 3000
+  updates: 6000
   target_update_every: 10
   loss: mse
   double_q: true

@@ -268,12 +268,15 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
 
 
 def not_replicated(cfg: Config) -> list[str]:
-    """Our learner options, set away from their defaults, that RLlib's DQN has no counterpart for."""
-    from rrt_ray.config import LearnerConfig
+    """Our learner and network options, set away from their defaults, that RLlib's DQN has no counterpart for."""
+    from rrt_ray.config import LearnerConfig, NetworkConfig
 
     default = LearnerConfig()
     names = ("target", "cql_weight", "target_tau", "lr_schedule", "clip_targets", "tree_leaf")
-    return [f"learner.{k}={getattr(cfg.learner, k)!r}" for k in names if getattr(cfg.learner, k) != getattr(default, k)]
+    out = [f"learner.{k}={getattr(cfg.learner, k)!r}" for k in names if getattr(cfg.learner, k) != getattr(default, k)]
+    if cfg.network.input_norm != NetworkConfig().input_norm:
+        out.append(f"network.input_norm={cfg.network.input_norm!r}")
+    return out
 
 
 def run_arm(ctx) -> ArmResult:

@@ -168,3 +168,11 @@ def test_input_norm_changes_learning_not_the_function_class():
     plain = DQNLearner(obs_dim=2, n_actions=2, network_cfg=Config().network, learner_cfg=cfg.learner, seed=0,
                        input_bounds=bounds)
     assert not plain.q.scaled  # the default ignores the bounds: the paper's raw inputs
+
+
+def test_rllib_arm_records_the_options_it_cannot_replicate():
+    from rrt_ray.arms.rllib_baseline import not_replicated
+
+    assert not_replicated(Config()) == []
+    cfg = Config(network={"input_norm": "obs_bounds"}, learner={"clip_targets": True})
+    assert not_replicated(cfg) == ["learner.clip_targets=True", "network.input_norm='obs_bounds'"]
