@@ -1,6 +1,7 @@
-# Paper Tables 1-2 on Acrobot: sample budgets.
+# Paper Table 2 on Acrobot: sample budgets N in {10k, 50k}, 5 seeds, the paper's hyperparameters. For the
+# public code's conditions add --set env.reward_shaping=public_code --set env.max_episode_steps=1000.
 base: ../acrobot.yaml
 arms: [rrt, fixed_buffer, dqn, rllib_dqn]
 seeds: [0, 1, 2, 3, 4]
 grid:
-  tree.n_samples: [2500, 5000, 10000, 20000]
+  tree.n_samples: [10000, 50000]

@@ -1,6 +1,8 @@
-# Paper Tables 1-2 on CartPole: sample budgets (tree size N; the baselines' pools and env steps follow N).
+# Paper Table 1 on CartPole: sample budgets N in {1000, 5000, 10000} (the baselines' pools and env steps
+# follow N), the paper's three arms plus RLlib's DQN, 5 seeds, the paper's hyperparameters. For the public
+# code's own training conditions add --set env.reward_shaping=public_code --set env.max_episode_steps=200.
 base: ../cartpole.yaml
 arms: [rrt, fixed_buffer, dqn, rllib_dqn]
 seeds: [0, 1, 2, 3, 4]
 grid:
-  tree.n_samples: [250, 500, 1000, 2000]
+  tree.n_samples: [1000, 5000, 10000]

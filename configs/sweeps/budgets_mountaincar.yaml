@@ -1,6 +1,7 @@
-# Paper Tables 1-2 on MountainCar: sample budgets.
+# Paper Table 2 on MountainCar: sample budgets N in {50k, 100k}, 5 seeds, the paper's hyperparameters. For
+# the public code's conditions add --set env.reward_shaping=public_code --set env.max_episode_steps=200.
 base: ../mountaincar.yaml
 arms: [rrt, fixed_buffer, dqn, rllib_dqn]
 seeds: [0, 1, 2, 3, 4]
 grid:
-  tree.n_samples: [12500, 25000, 50000, 100000]
+  tree.n_samples: [50000, 100000]
