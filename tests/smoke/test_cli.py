@@ -99,3 +99,13 @@ def test_search_options_run_end_to_end(tmp_path):
         assert tree["tree/transitions"] == 100
         if tie == "lowest_index":
             assert tree["tree/tied_search_ratio"] == 0.0  # ties are only counted where they are broken at random
+
+
+def test_ideal_pool_benchmark_runs(tmp_path):
+    """benchmarks/ideal_pool.py (the data-or-learner diagnostic) end to end at a tiny size."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ideal_pool.py"), str(ROOT / "configs/best/mountaincar.yaml"),
+                           "--states", "50", "--set", "learner.updates=10", "--set", "learner.eval_every=5",
+                           "--set", "eval.episodes=2", "--set", "eval.validation_episodes=2", "--set", "network.hidden=[16]"],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "ideal pool of 150 transitions" in proc.stdout and proc.stdout.count("updates") == 4  # header + 0, 5, 10
