@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from rrt_ray.errors import ConfigError  # re-exported: `from rrt_ray.config import ConfigError` keeps working
 
@@ -20,14 +20,15 @@ Arm = Literal["rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # allow_inf_nan=False: every float field must be finite (`inf`/`nan` would run and report NaN losses)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 class RunConfig(_Section):
     name: str = "run"
     """name of the run; results go to `<out_dir>/<name>`"""
-    seed: int = 0
-    """root seed; every actor, pool and learner seed is spawned from it"""
+    seed: int = Field(default=0, ge=0)
+    """root seed (>= 0); every actor, pool and learner seed is spawned from it"""
     out_dir: str = "results"
     """folder that receives one sub-folder per run"""
     arms: list[Arm] = Field(default_factory=lambda: ["rrt", "fixed_buffer", "dqn"], min_length=1)
@@ -36,6 +37,14 @@ class RunConfig(_Section):
     """rrt arm: `paper` = frozen guide, fixed forest, fresh learner; `online` = the learner guides the forest as it learns"""
     progress: Optional[bool] = None
     """progress bars; None = only on an interactive terminal outside CI"""
+
+    @field_validator("arms")
+    @classmethod
+    def _distinct_arms(cls, arms):
+        twice = sorted({a for a in arms if arms.count(a) > 1})
+        if twice:
+            raise ValueError(f"run.arms={arms!r}: each arm at most once ({', '.join(twice)} given twice)")
+        return arms
 
 
 class EnvConfig(_Section):
@@ -96,6 +105,11 @@ class LearnerConfig(_Section):
     """clip TD targets to the return bounds the rewards allow (standard rewards only)"""
     eval_every: int = Field(default=100, ge=1)
     """evaluate the greedy policy every this many updates"""
+    on_divergence: Literal["stop", "warn"] = "stop"
+    """a non-finite TD loss, Q value or weight, or |Q| above divergence_limit: stop the arm (and the run, exit 1),
+    or warn once and go on; either way the summary records it"""
+    divergence_limit: Optional[float] = Field(default=1e6, gt=0)
+    """|Q| above this counts as divergence; None = only non-finite values do"""
 
 
 class GuideConfig(_Section):
@@ -217,7 +231,8 @@ def _format_error(err: ValidationError) -> str:
         allowed = _allowed_keys(parent)
         return f"{field}: unknown key (allowed: {', '.join(allowed)})"
     if "value" in e.get("ctx", {}) or e["type"] == "value_error":
-        return f"{field}: {msg.removeprefix('Value error, ')}"
+        msg = msg.removeprefix("Value error, ")
+        return msg if msg.startswith(f"{field}=") else f"{field}: {msg}"
     return f"{field}={e.get('input')!r}: {msg}"
 
 
@@ -230,6 +245,12 @@ def _allowed_keys(loc: tuple) -> list[str]:
 
 
 def _set_dotted(tree: dict, dotted: str, value: Any) -> None:
+    if isinstance(value, dict):  # `--set tree={rollout_k: 3}` merges into the section, key by key
+        if not value:
+            raise ConfigError(f"{dotted}={{}}: give the keys to set, e.g. {dotted}.KEY=VALUE")
+        for k, v in value.items():
+            _set_dotted(tree, f"{dotted}.{k}", v)
+        return
     keys = dotted.split(".")
     node = tree
     for k in keys[:-1]:
@@ -342,13 +363,31 @@ def resolve_config(ref: str | Path, kind: str = "config") -> Path:
                       f"(`rrt-ray configs` lists the names)")
 
 
+def read_yaml(path: str | Path, what: str) -> Any:
+    """A YAML file's data (None when empty), or one ConfigError line naming the file and what is wrong."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{what}: {path} is not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset "
+                          f"{err.start}); save it as UTF-8") from None
+    except OSError as err:
+        raise ConfigError(f"{what}: {path} cannot be read ({err.strerror or err})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{what}: {path} is not valid YAML ({problem}{at})") from None
+
+
 def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Config:
     """Load a config file, or a shipped config by name (see `resolve_config`), with overrides."""
     path = resolve_config(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise ConfigError(f"config: {path} is not valid YAML ({str(err).splitlines()[0]})") from None
+    data = read_yaml(path, "config")
+    if data is None:
+        raise ConfigError(f"config: {path} is empty (give the sections to set; an explicit `{{}}` runs every default)")
     if not isinstance(data, dict):
         raise ConfigError(f"config: {path} must hold a mapping of sections, got {type(data).__name__}")
     if isinstance(overrides, list):
