@@ -18,14 +18,15 @@ import itertools
 from pathlib import Path
 from typing import Any, Literal, Optional
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from rrt_ray.config import ConfigError, _format_error, build_config, resolve_config
+from rrt_ray.config import ConfigError, _format_error, build_config, read_yaml, resolve_config
 
 SweepArm = Literal["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
 TREE_ARMS = {"rrt", "rrt_online", "rllib_rrt"}
 DISTRIBUTIONS = ("choice", "uniform", "loguniform", "randint")
+OWN_AXES = {"run.seed": "seeds", "run.arms": "arms", "run.mode": "arms (rrt_online is the online mode)"}
+"""config keys a trial sets from its own axis: a grid, search or set on them would be silently overridden"""
 
 
 class SweepConfig(BaseModel):
@@ -48,6 +49,23 @@ class SweepConfig(BaseModel):
     max_failures: int = Field(default=2, ge=0)
     """a trial whose process dies is retried from its last checkpoint this many times"""
 
+    @field_validator("arms", "seeds")
+    @classmethod
+    def _distinct(cls, values, info):
+        twice = sorted({str(v) for v in values if values.count(v) > 1})
+        if twice:
+            raise ValueError(f"{info.field_name}={values!r}: each at most once ({', '.join(twice)} given twice)")
+        return values
+
+    @field_validator("grid", "search", "set")
+    @classmethod
+    def _not_an_own_axis(cls, keys, info):
+        for key in keys:
+            if key in OWN_AXES:
+                raise ValueError(f"{info.field_name}.{key}: set per trial from the sweep's {OWN_AXES[key]} "
+                                 f"(a {info.field_name} on it would be silently overridden)")
+        return keys
+
     @field_validator("grid")
     @classmethod
     def _non_empty(cls, grid):
@@ -62,7 +80,30 @@ class SweepConfig(BaseModel):
         for key, spec in search.items():
             if len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
                 raise ValueError(f"search.{key}={spec!r}: one of {', '.join(DISTRIBUTIONS)} with its arguments")
+            kind, args = next(iter(spec.items()))
+            problem = _search_args_problem(kind, args)
+            if problem:
+                raise ValueError(f"search.{key}={spec!r}: {problem}")
         return search
+
+
+def _search_args_problem(kind: str, args: list) -> str | None:
+    """What is wrong with a search distribution's arguments (None if nothing): Tune would fail after Ray started."""
+    if kind == "choice":
+        return None if args else "choice needs at least one value"
+    if len(args) != 2:
+        return f"{kind} needs exactly two arguments [low, high], got {len(args)}"
+    if kind == "randint":
+        if not all(isinstance(a, int) and not isinstance(a, bool) for a in args):
+            return "randint needs two integers [low, high)"
+    elif not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args):
+        return f"{kind} needs two numbers (write floats as 1.0e-4: YAML reads 1e-4 as a string)"
+    low, high = args
+    if not low < high:
+        return f"{kind} needs low < high"
+    if kind == "loguniform" and low <= 0:
+        return "loguniform needs 0 < low < high"
+    return None
 
 
 def resolve_base(sweep_path: Path, base: str) -> Path:
@@ -79,15 +120,25 @@ def resolve_base(sweep_path: Path, base: str) -> Path:
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tuple[SweepConfig, dict, list[dict]]:
     """Validate a sweep file; return it, the base config data, and the expanded trial list."""
     path = resolve_config(path, kind="sweep")
-    data = yaml.safe_load(path.read_text()) or {}
+    data = read_yaml(path, "sweep")
+    if data is None:
+        raise ConfigError(f"sweep: {path} is empty (give at least base and arms)")
     if not isinstance(data, dict):
         raise ConfigError(f"sweep: {path} must hold a mapping")
+    for key in overrides or {}:
+        if key in OWN_AXES:
+            raise ConfigError(f"--set {key}: set per trial from the sweep's {OWN_AXES[key]} (it would be silently "
+                              f"overridden)")
     try:
         sweep = SweepConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_error_sweep(err)) from None
     base_path = resolve_base(path, sweep.base)
-    base = yaml.safe_load(base_path.read_text()) or {}
+    base = read_yaml(base_path, "base")
+    if base is None:
+        raise ConfigError(f"base: {base_path} is empty (give the sections to set; an explicit `{{}}` runs every default)")
+    if not isinstance(base, dict):
+        raise ConfigError(f"base: {base_path} must hold a mapping of sections, got {type(base).__name__}")
     fixed = {**sweep.set, **(overrides or {})}
     trials = expand(sweep)
     for trial in trials:  # every trial's config must validate before anything runs
@@ -95,9 +146,15 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tup
             build_config(base, {**fixed, **trial_overrides(trial)})
         except ConfigError as err:
             raise ConfigError(f"sweep trial {trial_name(trial)}: {err}") from None
+    for key, values in sweep.grid.items():  # every value, also of axes that no trial of these arms uses
+        for value in values:
+            try:
+                build_config(base, {**fixed, key: value})
+            except ConfigError as err:
+                raise ConfigError(f"grid.{key}: {err}") from None
     for key, spec in sweep.search.items():
         kind, args = next(iter(spec.items()))
-        probe = args if kind == "choice" else args[:1]
+        probe = args if kind != "randint" else [args[0], args[1] - 1]  # every choice, both ends of a range
         for value in probe:
             try:
                 build_config(base, {**fixed, key: value})
@@ -111,6 +168,10 @@ def _format_error_sweep(err: ValidationError) -> str:
     field = ".".join(str(p) for p in e["loc"])
     if e["type"] == "extra_forbidden":
         return f"{field}: unknown sweep key (allowed: {', '.join(sorted(SweepConfig.model_fields))})"
+    if e["type"] == "value_error" and field:
+        msg = e["msg"].removeprefix("Value error, ")
+        if msg.startswith(field):
+            return msg
     if e["type"] == "literal_error":
         return f"{field}={e.get('input')!r}: unknown arm (allowed: {', '.join(SweepArm.__args__)})"
     return _format_error(err).replace("config", "sweep", 1) if not field else f"{field}={e.get('input')!r}: {e['msg'].removeprefix('Value error, ')}"
