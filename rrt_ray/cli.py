@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from rrt_ray.config import ConfigError, load_config, parse_override
+from rrt_ray.errors import DivergenceError
 
 
 def version() -> str:
@@ -31,7 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set tree.rollout_k=10 (repeatable)")
     r.add_argument("--out", help="results folder (default: <run.out_dir>/<run.name>-<timestamp>)")
-    r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (no CONFIG, no --out)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in --out (by default a folder holding a run is refused)")
     r.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     s = sub.add_parser("sweep", help="run a sweep file's trials with Ray Tune")
     s.add_argument("sweep", help="sweep YAML, or a shipped sweep's name (e.g. quick_k; see `rrt-ray configs`)")
@@ -49,19 +52,38 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    args.continue_with = None  # the command that continues this one after an interrupt, once there is one
     try:
         return {"run": _run, "sweep": _sweep, "report": _report, "configs": _configs}[args.command](args)
     except ConfigError as err:
         print(f"rrt-ray: error: {err}", file=sys.stderr)
         raise SystemExit(2)
+    except DivergenceError as err:
+        print(f"rrt-ray: error: {err}; the run was stopped, its summary says so (lower learner.lr, or "
+              f"learner.on_divergence=warn to go on)", file=sys.stderr)
+        raise SystemExit(1)
+    except KeyboardInterrupt:
+        hint = args.continue_with() if callable(args.continue_with) else (
+            f"; continue with: {args.continue_with}" if args.continue_with else "")
+        print(f"rrt-ray: interrupted{hint}", file=sys.stderr)
+        raise SystemExit(130)
+    except OSError as err:  # a folder that cannot be written, a full disk: one line, not a traceback
+        where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+        print(f"rrt-ray: error: {err.strerror or err}{where}", file=sys.stderr)
+        raise SystemExit(1)
 
 
 def _run(args) -> int:
     from pathlib import Path
 
-    from rrt_ray.arms.run import check_runnable, run
-
     if args.resume:
+        given = [name for name, on in (("CONFIG", args.config), ("--out", args.out), ("--overwrite", args.overwrite))
+                 if on]
+        if given:
+            raise ConfigError(f"--resume {args.resume!r}: {' and '.join(given)} cannot be given with --resume "
+                              f"(a resume continues with the run's own config.yaml, in its own folder)")
+        if not Path(args.resume).is_dir():
+            raise ConfigError(f"--resume {args.resume!r}: no such folder")
         saved = Path(args.resume) / "config.yaml"
         if not saved.is_file():
             raise ConfigError(f"--resume {args.resume!r}: no config.yaml there (not a run folder)")
@@ -72,20 +94,45 @@ def _run(args) -> int:
             raise ConfigError("config: give a YAML config (or --resume DIR)")
         cfg = load_config(args.config, args.overrides)
         run_dir = Path(args.out) if args.out else None
+    from rrt_ray.arms.run import check_run_dir, check_runnable, run  # late: torch, after the config checks
+    from rrt_ray.evaluation.results import new_run_dir
+
     check_runnable(cfg)
     if args.print_config:
         print(cfg.to_yaml(), end="")
         return 0
-    run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None)
+    if not args.resume:
+        check_run_dir(run_dir, args.overwrite)  # before anything is written
+        run_dir = run_dir or new_run_dir(cfg.run.out_dir, cfg.run.name)
+    args.continue_with = _resume_hint(run_dir)
+    run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None, overwrite=args.overwrite)
     print((run_dir / "summary.md").read_text())
     print(f"results: {run_dir}")
     return 0
 
 
+def _resume_hint(run_dir):
+    """After Ctrl-C: the exact command that continues the run, or why there is nothing to continue yet."""
+    import shlex
+    from pathlib import Path
+
+    def hint() -> str:
+        if (Path(run_dir) / "checkpoint" / "config.yaml").is_file():
+            return f"; continue with: rrt-ray run --resume {shlex.quote(str(run_dir))}"
+        return f"; nothing to resume yet in {run_dir} (interrupted before the first checkpoint): run it again"
+
+    return hint
+
+
 def _sweep(args) -> int:
     from rrt_ray.tune.tuner import sweep
 
+    import shlex
+
     overrides = dict(parse_override(o) for o in args.overrides)
+    again = [args.sweep, *(f"--set {o}" for o in args.overrides), *(["--out", args.out] if args.out else [])]
+    args.continue_with = "rrt-ray sweep " + " ".join(shlex.quote(a) if not a.startswith("--set ") else
+                                                     "--set " + shlex.quote(a[6:]) for a in again) + " --resume"
     experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
     if not args.no_report:
         from rrt_ray.report import tables

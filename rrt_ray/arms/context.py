@@ -69,6 +69,7 @@ class Context:
         self.checkpoint = None  # distributed.checkpoint.RunCheckpoint, set by run(); online mode saves into it
         self.q_bounds = q_bounds(self.spec, cfg.learner.gamma, cfg.env.reward_shaping)
         self._warned_q: set[str] = set()
+        self.divergences: list[dict] = []  # learner.on_divergence warn: each learner's first divergence, by arm:phase
 
     def new_learner(self, value_target: str | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
@@ -93,6 +94,12 @@ class Context:
             print(f"[rrt-ray] warning: {key}: Q left the bounds the rewards allow [{lo:g}, {hi:g}] at update "
                   f"{learner.q_bound_exceeded_at} (the learner over-extrapolates; see learner.cql_weight, "
                   f"learner.clip_targets)", file=sys.stderr)
+        if learner.diverged is not None and f"diverged {key}" not in self._warned_q:
+            self._warned_q.add(f"diverged {key}")
+            learner.diverged.arm = key
+            self.divergences.append(learner.diverged.as_dict())
+            print(f"[rrt-ray] warning: {learner.diverged} (learner.on_divergence=warn: going on; the summary records "
+                  f"it)", file=sys.stderr)
         if self.recorder is not None:
             self.recorder.log(row)
         return row

@@ -13,9 +13,10 @@ import numpy as np
 from rrt_ray.arms.context import Context, arm_summary
 from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
+from rrt_ray.errors import DivergenceError
 from rrt_ray.distributed import checkpoint
 from rrt_ray.distributed.collect import RESTARTS
-from rrt_ray.evaluation.results import Recorder, atomic_write, new_run_dir, write_summary
+from rrt_ray.evaluation.results import Recorder, atomic_write, clear_run, holds_run, new_run_dir, write_summary
 
 
 def check_runnable(cfg: Config) -> None:
@@ -36,22 +37,44 @@ def show_progress(cfg: Config) -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
+def check_run_dir(run_dir: Path | None, overwrite: bool = False) -> None:
+    """One run per folder: refuse a file, or a folder that holds a run (unless overwrite)."""
+    if run_dir is None:
+        return
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"--out {str(run_dir)!r}: is a file, not a folder (give a new folder)")
+    for parent in run_dir.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ConfigError(f"--out {str(run_dir)!r}: {str(parent)!r} is a file, not a folder")
+    found = holds_run(run_dir)
+    if found and not overwrite:
+        raise ConfigError(f"--out {str(run_dir)!r}: already holds a run ({', '.join(found)}); continue it with "
+                          f"`rrt-ray run --resume {run_dir}`, give a new --out, or replace it with --overwrite")
+
+
 def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = None,
-        on_row: Callable[[dict], None] | None = None) -> tuple[Path, dict]:
+        on_row: Callable[[dict], None] | None = None, overwrite: bool = False) -> tuple[Path, dict]:
     """Run the configured arms into run_dir, calling on_row(row) after each evaluation.
 
     With `resume` (an interrupted run's folder, or its checkpoint folder), finished arms are taken
-    from the checkpoint and an unfinished online loop continues from its last loop boundary."""
+    from the checkpoint and an unfinished online loop continues from its last loop boundary; the whole
+    checkpoint is read and checked before anything in the folder changes. Without it, a run_dir that
+    already holds a run is refused unless `overwrite` (then that run's files are removed first)."""
     check_runnable(cfg)
+    loaded = None
     if resume is not None:
         resume = Path(resume)
         run_dir = Path(run_dir) if run_dir else (resume if (resume / checkpoint.DIR).is_dir() else resume.parent)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        checkpoint.prepare_resume(cfg, resume, run_dir)
+        loaded = checkpoint.prepare_resume(cfg, resume, run_dir)  # checks everything, then copies if elsewhere
+    else:
+        check_run_dir(run_dir, overwrite)
+        if run_dir is not None and overwrite:
+            clear_run(Path(run_dir))
     run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write(run_dir / "config.yaml", cfg.to_yaml())
-    ckpt = checkpoint.RunCheckpoint(run_dir)
+    ckpt = checkpoint.RunCheckpoint(run_dir, loaded)
     finished = ckpt.finished() if resume is not None else {}
     if resume is None:
         ckpt.clear(cfg)
@@ -73,6 +96,7 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                "validation_episodes": cfg.eval.validation_episodes,
                "paper_style_seed": cfg.eval.paper_style_seed, "arms": {}, "notes": notes}
     t0 = time.perf_counter()
+    diverged: DivergenceError | None = None
     started_ray = False
     if cfg.explorer.num_actors > 0:
         from rrt_ray.distributed.ray_pool import ensure_ray  # Ray only when asked for
@@ -87,7 +111,14 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 print(f"[rrt-ray] {arm}: finished before the interruption (from the checkpoint)", file=sys.stderr)
                 continue
             runner = arm_runner(arm, cfg.run.mode)
-            result = runner(ctx)
+            try:
+                result = runner(ctx)
+            except DivergenceError as err:  # learner.on_divergence stop: this arm ends here, and so does the run
+                err.arm = arm
+                diverged = err
+                left = cfg.run.arms[cfg.run.arms.index(arm) + 1:]
+                notes.append(f"{err}; the arm was stopped" + (f", arms not run: {', '.join(left)}" if left else ""))
+                break
             summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
             _save_buffers(run_dir, {arm: result.extra.get("buffer")})
             ckpt.finish_arm(arm, summary["arms"][arm], result.rows, ctx.evaluator.env_steps, RESTARTS.events)
@@ -100,12 +131,20 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
             import ray
 
             ray.shutdown()
+    notes += [f"{d['arm']}: diverged at update {d['update']}: {d['quantity']}={d['value']} "
+              f"(learner.on_divergence=warn: the arm went on)" for d in ctx.divergences]
+    divergences = ctx.divergences + ([diverged.as_dict()] if diverged is not None else [])
+    if divergences:
+        summary["diverged"] = divergences
+    summary["status"] = "diverged" if diverged is not None else "complete"
     summary["eval_env_steps"] = ctx.evaluator.env_steps
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
     if cfg.explorer.num_actors > 0:
         summary["explorer/restarts"] = RESTARTS.count
         print(f"[rrt-ray] explorer actor restarts: {RESTARTS.count}", file=sys.stderr)
     write_summary(run_dir, summary)
+    if diverged is not None:
+        raise diverged  # after the summary: everything already written stays, and says so
     return run_dir, summary
 
 

@@ -1,20 +1,27 @@
-"""Checkpoints under RUN_DIR/checkpoint/, written atomically (tmp + os.replace), loaded without pickle.
+"""Checkpoints under RUN_DIR/checkpoint/, written atomically (tmp + fsync + os.replace), loaded without pickle.
 
-    config.yaml   the run's config (a resume must match it)
-    arms.json     every finished arm: its summary entry and evaluation rows (a resumed run skips it)
+    config.yaml   the run's config (a resume must match it); its last line is `# sha256: <digest of the rest>`
+    arms.json     every finished arm: its summary entry and evaluation rows (a resumed run skips it), as
+                  {"sha256": <digest of the canonical JSON of "arms">, "arms": {...}}
     <arm>.npz     the online loop at its last loop boundary: learner (torch.save bytes, read back with
                   weights_only=True), buffer, minibatch RNG, last published weights, each explorer's
-                  forest and RNG, counters, rows. Arrays are npz entries; the rest is one JSON entry.
+                  forest and RNG, counters, rows. Arrays are npz entries; the rest is one JSON entry;
+                  a `__sha256__` entry digests every other entry (name, dtype, shape, bytes).
+Every file is checked against its digest when a resume loads it, and a resume loads and checks the whole
+checkpoint before it touches the run folder (`load_resume`): a torn or corrupt file is one ConfigError line.
 Paper-mode phases and the baselines are not checkpointed inside: a resumed run reruns an
 unfinished one from its start (inline, that reproduces it exactly: every stream is seeded).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
 import time
+import zipfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +32,8 @@ from rrt_ray.evaluation.results import atomic_write
 
 DIR = "checkpoint"
 _META = "__meta__"
+_SHA = "__sha256__"
+_YAML_SEAL = "# sha256: "
 _IGNORED = {("run", "progress"), ("run", "out_dir")}  # may differ between a run and its resume
 
 
@@ -64,42 +73,132 @@ def unpack(npz) -> object:
     return walk(json.loads(npz[_META].tobytes().decode()))
 
 
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for key in sorted(k for k in arrays if k != _SHA):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def save_tree(path: Path, tree) -> None:
+    arrays = pack(tree)
+    arrays[_SHA] = np.frombuffer(_digest(arrays).encode(), np.uint8)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as fh:
-        np.savez(fh, **pack(tree))
+        np.savez(fh, **arrays)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)  # a crash mid-write leaves the previous checkpoint intact
 
 
+class CorruptCheckpoint(ConfigError):
+    """A checkpoint file that cannot be read back whole: the message names the file and what is wrong."""
+
+
 def load_tree(path: Path):
-    with np.load(path, allow_pickle=False) as npz:
-        return unpack({k: npz[k] for k in npz.files})
+    """A tree written by save_tree, checked against its digest; CorruptCheckpoint if torn or altered."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
+        size = path.stat().st_size if path.exists() else 0
+        raise CorruptCheckpoint(f"{path}: not a readable npz file ({size} bytes; {_short(err)})") from None
+    if _META not in arrays:
+        raise CorruptCheckpoint(f"{path}: no {_META} entry (not a checkpoint written by rrt-ray)")
+    if _SHA in arrays and arrays[_SHA].tobytes().decode(errors="replace") != _digest(arrays):
+        raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
+    try:
+        return unpack(arrays)
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
+        raise CorruptCheckpoint(f"{path}: unreadable {_META} entry ({_short(err)})") from None
+
+
+def _short(err: Exception) -> str:
+    text = str(err).splitlines()[0] if str(err) else ""
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def write_sealed_yaml(path: Path, text: str) -> None:
+    atomic_write(path, f"{text}{_YAML_SEAL}{_sha(text)}\n")
+
+
+def read_sealed_yaml(path: Path) -> dict:
+    """A YAML file written by write_sealed_yaml (an unsealed one, from older runs, is read as it is)."""
+    import yaml
+
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise CorruptCheckpoint(f"{path}: not UTF-8 text") from None
+    body, sep, digest = text.rpartition(_YAML_SEAL)
+    if sep and digest.strip() != _sha(body):
+        raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
+    try:
+        data = yaml.safe_load(body if sep else text)
+    except yaml.YAMLError as err:
+        raise CorruptCheckpoint(f"{path}: not valid YAML ({getattr(err, 'problem', None) or _short(err)})") from None
+    if not isinstance(data, dict):
+        raise CorruptCheckpoint(f"{path}: holds {type(data).__name__}, not a config mapping")
+    return data
+
+
+def _arms_json(arms: dict) -> str:
+    body = json.dumps(arms, default=_jsonable, sort_keys=True)
+    return json.dumps({"sha256": _sha(body), "arms": json.loads(body)})
+
+
+def read_arms(path: Path) -> dict:
+    """arms.json, checked against its digest ({} when the file does not exist)."""
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CorruptCheckpoint(f"{path}: not valid JSON ({_short(err)})") from None
+    if isinstance(data, dict) and "sha256" in data and "arms" in data:
+        if data["sha256"] != _sha(json.dumps(data["arms"], sort_keys=True)):
+            raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
+        data = data["arms"]
+    keys = {"summary", "rows", "eval_env_steps", "restart_events"}
+    if not isinstance(data, dict) or not all(isinstance(v, dict) and keys <= set(v) for v in data.values()):
+        raise CorruptCheckpoint(f"{path}: not a map of finished arms (each with {', '.join(sorted(keys))})")
+    return data
 
 
 # -- the run's checkpoint folder -------------------------------------------------------------------
 class RunCheckpoint:
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, loaded: "Resumed | None" = None):
+        """loaded: the checkpoint as load_resume read and checked it (a resume reads nothing twice)."""
         self.dir = Path(run_dir) / DIR
         self.dir.mkdir(parents=True, exist_ok=True)
+        self._loops = dict(loaded.loops) if loaded is not None else {}
+        self._finished = dict(loaded.finished) if loaded is not None else {}
 
     def clear(self, cfg) -> None:
         """A fresh run in a reused folder must not resume from an older run's state."""
         for p in self.dir.iterdir():
-            p.unlink()
-        atomic_write(self.dir / "config.yaml", cfg.to_yaml())  # what a resume is checked against
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        self._loops, self._finished = {}, {}
+        write_sealed_yaml(self.dir / "config.yaml", cfg.to_yaml())  # what a resume is checked against
 
     def finished(self) -> dict:
-        path = self.dir / "arms.json"
-        return json.loads(path.read_text()) if path.exists() else {}
+        return dict(self._finished)
 
     def finish_arm(self, arm: str, summary: dict, rows: list[dict], eval_env_steps: int,
                    restart_events: list[dict]) -> None:
         done = self.finished()
-        done[arm] = {"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
-                     "restart_events": restart_events}
-        atomic_write(self.dir / "arms.json", json.dumps(done, default=_jsonable))
+        done[arm] = json.loads(json.dumps({"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
+                                           "restart_events": restart_events}, default=_jsonable))
+        atomic_write(self.dir / "arms.json", _arms_json(done))
+        self._finished = done
+        self._loops.pop(arm, None)
         loop = self.dir / f"{arm}.npz"
         if loop.exists():
             loop.unlink()  # the arm is done: its loop state is no longer needed
@@ -108,8 +207,8 @@ class RunCheckpoint:
         save_tree(self.dir / f"{arm}.npz", tree)
 
     def load_loop(self, arm: str):
-        path = self.dir / f"{arm}.npz"
-        return load_tree(path) if path.exists() else None
+        """The arm's loop state as the resume loaded it (None on a fresh run or when it has none)."""
+        return self._loops.get(arm)
 
 
 def _jsonable(x):
@@ -125,24 +224,49 @@ def checkpoint_dir(resume: Path) -> Path:
     return resume / DIR if (resume / DIR).is_dir() else resume
 
 
-def prepare_resume(cfg, resume: Path, run_dir: Path) -> None:
-    """Refuse a config that differs from the interrupted run's; carry its checkpoint into run_dir."""
-    import yaml
+@dataclass
+class Resumed:
+    """A whole checkpoint, read and checked: the saved config, the finished arms, each unfinished loop."""
 
+    config: dict
+    finished: dict = field(default_factory=dict)
+    loops: dict = field(default_factory=dict)
+
+
+def load_resume(cfg, resume: Path) -> Resumed:
+    """Read and check every checkpoint file and the config against the saved one; write nothing.
+
+    Any failure is one ConfigError line naming the file and what is wrong, raised before the run folder
+    is touched (a resume must never destroy what an interrupted run left)."""
+    resume = Path(resume)
     src = checkpoint_dir(resume)
     saved_path = src / "config.yaml"
     if not saved_path.is_file():
         raise ConfigError(f"--resume {str(resume)!r}: no checkpoint there (expected {DIR}/config.yaml)")
-    saved = yaml.safe_load(saved_path.read_text())
+    try:
+        saved = read_sealed_yaml(saved_path)
+        finished = read_arms(src / "arms.json")
+        loops = {p.stem: load_tree(p) for p in sorted(src.glob("*.npz"))}
+    except CorruptCheckpoint as err:
+        raise CorruptCheckpoint(f"--resume {str(resume)!r}: checkpoint file {err}; the folder is left as it was") from None
     diff = [k for k in _diff(saved, cfg.to_dict()) if tuple(k.split(".")) not in _IGNORED]
     if diff:
         raise ConfigError(f"--resume {str(resume)!r}: the config differs from the interrupted run's in "
                           f"{', '.join(diff)} (resume with the same config)")
+    return Resumed(config=saved, finished=finished, loops=loops)
+
+
+def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
+    """Load and check the checkpoint (load_resume), then carry it into run_dir if it lives elsewhere."""
+    loaded = load_resume(cfg, resume)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    src = checkpoint_dir(resume)
     dst = run_dir / DIR
     if src.resolve() != dst.resolve():
         shutil.copytree(src, dst, dirs_exist_ok=True)
     if (resume / "buffers").is_dir() and resume.resolve() != run_dir.resolve():
         shutil.copytree(resume / "buffers", run_dir / "buffers", dirs_exist_ok=True)
+    return loaded
 
 
 def _diff(a, b, prefix: str = "") -> list[str]:

@@ -31,9 +31,32 @@ def new_run_dir(out_dir: str, name: str) -> Path:
 
 
 def atomic_write(path: Path, text: str) -> None:
+    """Write through a temporary file, flushed to disk, then renamed: a crash leaves the old file or the new."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+RUN_FILES = ("config.yaml", "evaluations.csv", "summary.json", "summary.md", "checkpoint", "buffers")
+"""what a run writes into its folder: a folder holding any of them holds a run"""
+
+
+def holds_run(path: Path) -> list[str]:
+    """The run files already in `path` (empty when it is a new or an unrelated folder)."""
+    path = Path(path)
+    return [name for name in RUN_FILES if (path / name).exists()] if path.is_dir() else []
+
+
+def clear_run(path: Path) -> None:
+    """--overwrite: remove an earlier run's files (and only those) from its folder."""
+    import shutil
+
+    for name in holds_run(path):
+        target = Path(path) / name
+        shutil.rmtree(target) if target.is_dir() else target.unlink()
 
 
 class Recorder:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from rrt_ray.errors import DivergenceError
 from rrt_ray.learner.network import QNetwork, Weights
 
 
@@ -66,6 +67,7 @@ class DQNLearner:
         self.q_bound_exceeded_at: int | None = None  # first update whose batch Q left q_bounds
         self.updates = 0
         self.version = 0  # bumps on every update; explorers tag samples with it
+        self.diverged: DivergenceError | None = None  # the first divergence (learner.on_divergence: warn goes on)
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         obs = torch.as_tensor(batch["obs"])
@@ -87,11 +89,19 @@ class DQNLearner:
         q_taken = q_all.gather(1, action[:, None]).squeeze(1)
         td_loss = F.mse_loss(q_taken, y) if cfg.loss == "mse" else F.smooth_l1_loss(q_taken, y)
         loss = td_loss + cfg.cql_weight * cql_penalty(q_all, q_taken) if cfg.cql_weight > 0 else td_loss
+        q_detached = q_all.detach()
+        q_max, q_min = q_detached.max().item(), q_detached.min().item()
+        # checked before the step: with on_divergence stop, the weights stay those of the last sound update
+        self._check(self.updates + 1, {"learner/td_loss": td_loss.item(), "learner/q_max": q_max,
+                                       "learner/q_min": q_min, "learner/td_target_max": y.abs().max().item()})
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.q.parameters(), cfg.grad_clip)
         self.optimizer.step()
+        with torch.no_grad():  # one sum per tensor: a non-finite weight makes its sum non-finite
+            weight_sum = torch.stack([p.sum() for p in self.q.parameters()]).sum().item()
+        self._check(self.updates + 1, {"learner/weights_sum": weight_sum}, limit=False)
         self.scheduler.step()
         self.updates += 1
         self.version += 1
@@ -101,8 +111,6 @@ class DQNLearner:
                     t.lerp_(p, cfg.target_tau)
         elif self.updates % cfg.target_update_every == 0:
             self.target.load_state_dict(self.q.state_dict())
-        q_detached = q_all.detach()
-        q_max, q_min = q_detached.max().item(), q_detached.min().item()
         if self.q_bounds is not None and self.q_bound_exceeded_at is None:
             lo, hi = self.q_bounds
             slack = 0.01 * (hi - lo) + 1e-6
@@ -110,6 +118,23 @@ class DQNLearner:
                 self.q_bound_exceeded_at = self.updates
         return {"learner/td_loss": td_loss.item(), "learner/q_mean": q_taken.detach().mean().item(),
                 "learner/q_max": q_max, "learner/q_min": q_min}
+
+    def _check(self, update: int, values: dict[str, float], limit: bool = True) -> None:
+        """Divergence: a non-finite value, or a Q value (not the loss) beyond learner.divergence_limit."""
+        if self.diverged is not None:
+            return  # on_divergence warn: reported once
+        bound = self.cfg.divergence_limit if limit else None
+        for name, v in values.items():
+            if not math.isfinite(v):
+                err = DivergenceError(update=update, quantity=name, value=v)
+            elif bound is not None and name != "learner/td_loss" and abs(v) > bound:
+                err = DivergenceError(update=update, quantity=name, value=v, limit=bound)
+            else:
+                continue
+            self.diverged = err
+            if self.cfg.on_divergence == "stop":
+                raise err
+            return
 
     def max_target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
         """max_a Q_target(obs, a) for a whole pool (leaf values of the tree returns)."""

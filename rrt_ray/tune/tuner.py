@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -66,7 +67,13 @@ def trainable(params: dict[str, Any]) -> None:
         else:
             tune.report(metrics)
 
-    run(cfg, run_dir, resume=resume, on_row=on_row)
+    from rrt_ray.errors import DivergenceError
+
+    try:
+        # a retry that died before its first checkpoint starts its own trial folder afresh
+        run(cfg, run_dir, resume=resume, on_row=on_row, overwrite=resume is None)
+    except DivergenceError as err:  # not a fault a retry could cure: the trial ends, its summary says why
+        print(f"rrt-ray: trial stopped: {err}", file=sys.stderr)
 
 
 def resources(num_actors: int, cpus_per_actor: float):
