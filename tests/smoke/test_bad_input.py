@@ -1,0 +1,274 @@
+"""Every bad input a user can give the CLI: exit 2, one `rrt-ray: error:` line on stderr naming the field or
+file, no traceback, and the folder byte-for-byte as it was (nothing written, nothing destroyed).
+
+Each case runs `python -m rrt_ray` in a subprocess from a scratch folder (so a default `results/` would show up
+in the hash). Resume cases start from a copy of one real finished run whose checkpoint is then damaged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--set", "learner.updates=20", "--set", "learner.eval_every=10", "--set", "learner.batch_size=32",
+        "--set", "guide.pool_size=200", "--set", "tree.n_samples=100", "--set", "eval.episodes=3",
+        "--set", "eval.validation_episodes=0", "--set", "network.hidden=[16]"]
+QUICK = str(ROOT / "configs/cartpole_quick.yaml")
+
+
+def cli(*argv, cwd, timeout=120):
+    return subprocess.run([sys.executable, "-m", "rrt_ray", *map(str, argv)], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def tree_hash(folder: Path) -> dict[str, str]:
+    """Every path under folder -> a digest of its bytes ('dir' for folders)."""
+    return {p.relative_to(folder).as_posix(): ("dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(folder.rglob("*"))}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    """One real, finished run (the dqn arm, tiny budget), with an online-loop checkpoint file beside it."""
+    out = tmp_path_factory.mktemp("finished") / "run"
+    proc = cli("run", QUICK, *TINY, "--set", "run.arms=[dqn]", "--out", out, cwd=out.parent, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    from rrt_ray.distributed import checkpoint
+
+    checkpoint.save_tree(out / "checkpoint" / "rrt.npz", {"learner": np.arange(64, dtype=np.uint8),
+                                                           "rows": [{"updates": 10}], "received": 5})
+    return out
+
+
+# -- how each case damages or prepares its folder -----------------------------------------------------------
+def _truncate(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def _tamper_npz(path: Path) -> None:
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    key = next(k for k in arrays if k.startswith("a"))
+    arrays[key] = arrays[key].copy()
+    arrays[key][0] ^= 1  # one bit: a valid zip whose contents no longer match their digest
+    np.savez(path, **arrays)
+
+
+def _tamper_arms(path: Path) -> None:
+    data = json.loads(path.read_text())
+    data["arms"]["dqn"]["eval_env_steps"] += 1
+    path.write_text(json.dumps(data))
+
+
+def _tamper_sealed_yaml(path: Path) -> None:
+    path.write_text(path.read_text().replace("seed: 0", "seed: 1", 1))
+
+
+def _write(rel: str, content: bytes | str):
+    def setup(d: Path):
+        p = d / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(content if isinstance(content, bytes) else content.encode())
+    return setup
+
+
+SWEEP = "base: {base}\narms: [dqn]\n"
+
+
+def _sweep(body: str, base: str = QUICK):
+    return _write("s.yaml", SWEEP.format(base=base) + body)
+
+
+# id: (setup(d) or None, argv (D = the scratch folder, R = its copy of the finished run), expected in stderr)
+CASES = {
+    # a resume never destroys data: a damaged checkpoint is refused before anything is touched
+    "resume-npz-truncated": (lambda r: _truncate(r / "checkpoint/rrt.npz"), ["run", "--resume", "R"],
+                             "rrt.npz: not a readable npz file"),
+    "resume-npz-empty": (lambda r: (r / "checkpoint/rrt.npz").write_bytes(b""), ["run", "--resume", "R"],
+                         "rrt.npz: not a readable npz file (0 bytes"),
+    "resume-npz-tampered": (lambda r: _tamper_npz(r / "checkpoint/rrt.npz"), ["run", "--resume", "R"],
+                            "rrt.npz: contents do not match their sha256"),
+    "resume-arms-json-garbage": (lambda r: (r / "checkpoint/arms.json").write_text("{not json"),
+                                 ["run", "--resume", "R"], "arms.json: not valid JSON"),
+    "resume-arms-json-truncated": (lambda r: _truncate(r / "checkpoint/arms.json"), ["run", "--resume", "R"],
+                                   "arms.json: not valid JSON"),
+    "resume-arms-json-tampered": (lambda r: _tamper_arms(r / "checkpoint/arms.json"), ["run", "--resume", "R"],
+                                  "arms.json: contents do not match their sha256"),
+    "resume-arms-json-wrong-shape": (lambda r: (r / "checkpoint/arms.json").write_text("[1, 2]"),
+                                     ["run", "--resume", "R"], "arms.json: not a map of finished arms"),
+    "resume-ckpt-config-garbage": (lambda r: (r / "checkpoint/config.yaml").write_text("run: [unclosed\n"),
+                                   ["run", "--resume", "R"], "checkpoint/config.yaml: not valid YAML"),
+    "resume-ckpt-config-tampered": (lambda r: _tamper_sealed_yaml(r / "checkpoint/config.yaml"),
+                                    ["run", "--resume", "R"], "config.yaml: contents do not match their sha256"),
+    "resume-run-config-garbage": (lambda r: (r / "config.yaml").write_text("learner: {lr: [\n"),
+                                  ["run", "--resume", "R"], "config.yaml is not valid YAML"),
+    "resume-not-a-run-folder": (_write("empty/.keep", ""), ["run", "--resume", "D/empty"], "no config.yaml there"),
+    "resume-no-such-folder": (None, ["run", "--resume", "D/nowhere"], "no such folder"),
+    "resume-with-config": (None, ["run", QUICK, "--resume", "R"], "CONFIG cannot be given with --resume"),
+    "resume-with-out": (None, ["run", "--resume", "R", "--out", "D/x"], "--out cannot be given with --resume"),
+    "resume-with-overwrite": (None, ["run", "--resume", "R", "--overwrite"], "--overwrite cannot be given"),
+    "resume-config-differs": (None, ["run", "--resume", "R", "--set", "learner.lr=0.5"],
+                              "the config differs from the interrupted run's in learner.lr"),
+    # one run per folder
+    "out-holds-a-run": (None, ["run", QUICK, *TINY, "--out", "R"], "already holds a run"),
+    "out-is-a-file": (_write("afile", "x"), ["run", QUICK, "--out", "D/afile"], "is a file, not a folder"),
+    "out-under-a-file": (_write("afile", "x"), ["run", QUICK, "--out", "D/afile/run"], "is a file, not a folder"),
+    # config values
+    "lr-inf": (None, ["run", QUICK, "--set", "learner.lr=inf"], "learner.lr='inf': Input should be a finite number"),
+    "lr-nan": (None, ["run", QUICK, "--set", "learner.lr=nan"], "learner.lr='nan': Input should be a finite number"),
+    "temperature-inf": (None, ["run", QUICK, "--set", "tree.temperature=.inf"],
+                        "tree.temperature=inf: Input should be a finite number"),
+    "grad-clip-inf": (None, ["run", QUICK, "--set", "learner.grad_clip=inf"], "learner.grad_clip='inf'"),
+    "cpus-per-actor-inf": (None, ["run", QUICK, "--set", "explorer.cpus_per_actor=inf"],
+                           "explorer.cpus_per_actor='inf'"),
+    "state-bound-inf": (None, ["run", QUICK, "--set", "env.state_low=[0, 0, -.inf, 0]",
+                               "--set", "env.state_high=[1, 1, 1, 1]"], "env.state_low.2=-inf"),
+    "seed-negative": (None, ["run", QUICK, "--set", "run.seed=-5"], "run.seed=-5: Input should be greater than"),
+    "arms-twice": (None, ["run", QUICK, "--set", "run.arms=[dqn, dqn]"], "run.arms=['dqn', 'dqn']: each arm at most"),
+    "arm-unknown": (None, ["run", QUICK, "--set", "run.arms=[ddqn]"], "run.arms.0='ddqn'"),
+    "key-unknown": (None, ["run", QUICK, "--set", "learner.lrr=1"], "learner.lrr: unknown key (allowed:"),
+    "section-merge-unknown-key": (None, ["run", QUICK, "--set", "tree={bogus: 1}"], "tree.bogus: unknown key"),
+    "section-empty-dict": (None, ["run", QUICK, "--set", "tree={}"], "tree={}: give the keys to set"),
+    "set-without-equals": (None, ["run", QUICK, "--set", "learner.lr"], "expected key=value"),
+    "guide-off-with-cosine": (None, ["run", QUICK, "--set", "guide.pool_size=0"], "guide.pool_size=0"),
+    "learning-starts-too-late": (None, ["run", QUICK, "--set", "baselines.dqn_learning_starts=99999"],
+                                 "baselines.dqn_learning_starts=99999"),
+    "validation-seeds-overlap": (None, ["run", QUICK, "--set", "eval.validation_seed_base=1000001"],
+                                 "eval.validation_seed_base=1000001"),
+    "env-unknown": (None, ["run", QUICK, "--set", "env.id=NoSuchEnv-v0"], "NoSuchEnv-v0"),
+    # config files
+    "config-not-utf8": (_write("latin1.yaml", "run: {name: caf\xe9}\n".encode("latin-1")),
+                        ["run", "D/latin1.yaml"], "latin1.yaml is not UTF-8 text (byte 0xe9"),
+    "config-empty": (_write("empty.yaml", ""), ["run", "D/empty.yaml"], "empty.yaml is empty"),
+    "config-bad-yaml": (_write("bad.yaml", "learner: {lr: 1\n"), ["run", "D/bad.yaml"], "bad.yaml is not valid YAML"),
+    "config-a-list": (_write("list.yaml", "- 1\n- 2\n"), ["run", "D/list.yaml"], "must hold a mapping of sections"),
+    "config-not-found": (None, ["run", "D/missing.yaml"], "not found, neither a file nor a shipped config"),
+    "config-missing": (None, ["run"], "config: give a YAML config (or --resume DIR)"),
+    # sweep files: checked before Ray starts
+    "sweep-bad-yaml": (_write("s.yaml", "base: x\narms: [dqn\n"), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                       "s.yaml is not valid YAML"),
+    "sweep-base-bad-yaml": (lambda r: (_write("b.yaml", "learner: {lr: [\n")(r.parent),
+                                       _sweep("", base=str(r.parent / "b.yaml"))(r.parent)),
+                            ["sweep", "D/s.yaml", "--out", "D/sw"], "b.yaml is not valid YAML"),
+    "sweep-not-utf8": (_write("s.yaml", "base: caf\xe9\n".encode("latin-1")), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                       "s.yaml is not UTF-8 text"),
+    "sweep-empty": (_write("s.yaml", ""), ["sweep", "D/s.yaml", "--out", "D/sw"], "s.yaml is empty"),
+    "sweep-loguniform-one-arg": (_sweep("search: {learner.lr: {loguniform: [1.0e-4]}}\n"),
+                                 ["sweep", "D/s.yaml", "--out", "D/sw"], "loguniform needs exactly two arguments"),
+    "sweep-loguniform-zero": (_sweep("search: {learner.lr: {loguniform: [0, 1.0e-2]}}\n"),
+                              ["sweep", "D/s.yaml", "--out", "D/sw"], "loguniform needs 0 < low < high"),
+    "sweep-uniform-string-bound": (_sweep("search: {learner.lr: {uniform: [1e-4, 1.0e-2]}}\n"),
+                                   ["sweep", "D/s.yaml", "--out", "D/sw"], "uniform needs two numbers"),
+    "sweep-search-bad-value": (_sweep("search: {learner.gamma: {uniform: [0.5, 2.0]}}\n"),
+                               ["sweep", "D/s.yaml", "--out", "D/sw"], "search.learner.gamma: learner.gamma=2.0"),
+    "sweep-grid-seed": (_sweep("grid: {run.seed: [0, 1]}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                        "grid.run.seed: set per trial from the sweep's seeds"),
+    "sweep-grid-arms": (_sweep("grid: {run.arms: [[dqn], [rrt]]}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                        "grid.run.arms: set per trial from the sweep's arms"),
+    "sweep-set-seed": (_sweep(""), ["sweep", "D/s.yaml", "--out", "D/sw", "--set", "run.seed=3"],
+                       "--set run.seed: set per trial from the sweep's seeds"),
+    "sweep-grid-unused-unknown-key": (_sweep("grid: {tree.bogus: [1]}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                                      "grid.tree.bogus: tree.bogus: unknown key"),
+    "sweep-arms-twice": (_write("s.yaml", f"base: {QUICK}\narms: [dqn, dqn]\n"),
+                         ["sweep", "D/s.yaml", "--out", "D/sw"], "arms=['dqn', 'dqn']: each at most once"),
+    "sweep-unknown-key": (_sweep("grdi: {}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"], "grdi: unknown sweep key"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_is_one_line_exit_2_and_nothing_written(case, finished_run, tmp_path):
+    setup, argv, expected = CASES[case]
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    target = tmp_path if setup is None or getattr(setup, "__name__", "") == "setup" else run
+    if setup is not None:
+        setup(target)
+    before = tree_hash(tmp_path)
+    argv = [str(run) if a == "R" else a.replace("D/", f"{tmp_path}/") if a.startswith("D/") else a for a in argv]
+    proc = cli(*argv, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("rrt-ray: error: ") and expected in lines[0], lines[0]
+    assert tree_hash(tmp_path) == before  # nothing written, nothing removed: byte for byte as it was
+
+
+def test_the_table_is_large_enough():
+    assert len(CASES) >= 30
+
+
+def test_section_override_merges_into_the_section(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("tree: {temperature: 3.0}\n")
+    proc = cli("run", cfg, "--set", "tree={rollout_k: 3}", "--print-config", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    import yaml
+
+    tree = yaml.safe_load(proc.stdout)["tree"]
+    assert tree["rollout_k"] == 3 and tree["temperature"] == 3.0  # merged, not replaced by the defaults
+
+
+def test_overwrite_replaces_an_earlier_run(finished_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    (run / "notes.txt").write_text("mine")
+    proc = cli("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "run.seed=3", "--out", run,
+               "--overwrite", cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((run / "summary.json").read_text())
+    assert list(summary["arms"]) == ["fixed_buffer"] and summary["seed"] == 3
+    rows = (run / "evaluations.csv").read_text().strip().splitlines()[1:]
+    assert rows and all(r.startswith("fixed_buffer,") for r in rows)  # no rows of the earlier run left
+    assert not (run / "buffers" / "dqn.npz").exists() and not (run / "checkpoint" / "rrt.npz").exists()
+    assert (run / "notes.txt").read_text() == "mine"  # only the run's own files are replaced
+
+
+def test_divergence_stops_the_run_with_one_line_and_the_summary_says_so(tmp_path):
+    out = tmp_path / "run"
+    proc = cli("run", QUICK, *TINY, "--set", "learner.lr=1e6", "--out", out, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("rrt-ray: error:")]
+    assert len(errors) == 1 and "rrt: diverged at update" in errors[0] and "learner/q_" in errors[0], proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "diverged" and summary["diverged"][0]["arm"] == "rrt"
+    assert summary["arms"] == {} and "arms not run: fixed_buffer, dqn" in summary["notes"][-1]
+    assert len((out / "evaluations.csv").read_text().splitlines()) >= 2  # what was evaluated before is kept
+
+
+def test_divergence_warn_goes_on_and_records_it(tmp_path):
+    out = tmp_path / "run"
+    proc = cli("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "learner.lr=1e6",
+               "--set", "learner.on_divergence=warn", "--out", out, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["diverged"][0]["arm"] == "fixed_buffer:train"
+    assert "fixed_buffer" in summary["arms"]
+
+
+def test_ctrl_c_is_one_line_with_the_resume_command_and_exit_130(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "rrt_ray", "run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]",
+                             "--set", "learner.updates=100000", "--set", "learner.eval_every=50", "--out", str(out)],
+                            cwd=tmp_path, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "evaluations.csv").is_file() or len((out / "evaluations.csv").read_text().splitlines()) < 3:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == f"rrt-ray: interrupted; continue with: rrt-ray run --resume {out}"
+    again = cli("run", "--resume", out, "--print-config", cwd=tmp_path)  # the command it names is accepted
+    assert again.returncode == 0, again.stderr
