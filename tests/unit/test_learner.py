@@ -24,7 +24,7 @@ def test_td_targets_terminated_and_truncated():
     np.testing.assert_allclose(y2.numpy(), [1 + 0.5 * 2, 1.0, 1 + 0.5 * 1])
 
 
-def test_learner_fits_a_fixed_target_and_copies_target_net():
+def test_learner_fits_a_fixed_target():
     cfg = Config(learner={"lr": 1e-2, "gamma": 0.0, "target_update_every": 5, "batch_size": 4},
                  network={"hidden": [16]})
     learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
@@ -36,8 +36,66 @@ def test_learner_fits_a_fixed_target_and_copies_target_net():
     q = NumpyQ(learner.get_weights()[1])(np.eye(2, dtype=np.float32))
     assert q[0, 0] == pytest.approx(1.0, abs=0.05) and q[1, 1] == pytest.approx(-1.0, abs=0.05)
     assert learner.updates == 300 and learner.get_weights()[0] == 300
-    for a, b in zip(learner.q.parameters(), learner.target.parameters()):
-        assert torch.equal(a, b)  # 300 is a multiple of 5: just copied
+
+
+def _params(net) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_target_net_lags_between_copies_and_is_what_the_td_target_uses():
+    """gamma > 0, so the target net enters every TD target; it must hold the online weights of the last copy
+    (every T updates) in between, and the reported loss must be computed from it, not from the online net."""
+    T, gamma = 5, 0.9
+    cfg = Config(learner={"lr": 1e-2, "gamma": gamma, "target_update_every": T, "batch_size": 4},
+                 network={"hidden": [16]})
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
+    rng = np.random.default_rng(0)
+    batch = {"obs": rng.normal(size=(8, 2)).astype(np.float32), "action": rng.integers(0, 2, 8),
+             "reward": rng.normal(size=8).astype(np.float32), "next_obs": rng.normal(size=(8, 2)).astype(np.float32),
+             "terminated": np.zeros(8, bool)}
+    copied = _params(learner.q)  # the target starts as a copy of the online net
+    for u in range(1, 3 * T + 3):
+        with torch.no_grad():
+            online = learner.q(torch.as_tensor(batch["obs"]))
+            q_taken = online.gather(1, torch.as_tensor(batch["action"])[:, None]).squeeze(1)
+            y_target = torch.as_tensor(batch["reward"]) + gamma * learner.target(
+                torch.as_tensor(batch["next_obs"])).max(dim=1).values
+            y_online = torch.as_tensor(batch["reward"]) + gamma * learner.q(
+                torch.as_tensor(batch["next_obs"])).max(dim=1).values
+        loss = learner.update(batch)["learner/td_loss"]
+        assert loss == pytest.approx(torch.mean((q_taken - y_target) ** 2).item(), rel=1e-5)
+        if u % T != 1:  # after the first update past a copy the online net has moved: the two targets differ
+            assert torch.mean((q_taken - y_online) ** 2).item() != pytest.approx(loss, rel=1e-3)
+        if u % T == 0:
+            copied = _params(learner.q)
+        for t, c in zip(learner.target.parameters(), copied):
+            assert torch.equal(t, c), f"update {u}: the target must hold the online weights of the last copy"
+        lagging = any(not torch.equal(t, p) for t, p in zip(learner.target.parameters(), learner.q.parameters()))
+        assert lagging == (u % T != 0), f"update {u}"
+
+
+def test_divergence_stops_before_the_step_or_warns_once():
+    from rrt_ray.errors import DivergenceError
+
+    batch = {"obs": np.eye(2, dtype=np.float32), "action": np.array([0, 1]), "reward": np.array([1.0, np.nan], np.float32),
+             "next_obs": np.eye(2, dtype=np.float32), "terminated": np.array([False, False])}
+    cfg = Config(learner={"batch_size": 2}, network={"hidden": [8]})
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
+    before = _params(learner.q)
+    with pytest.raises(DivergenceError, match="diverged at update 1: learner/td_loss=nan"):
+        learner.update(batch)
+    assert all(torch.equal(a, b) for a, b in zip(before, learner.q.parameters()))  # the weights are kept
+    huge = Config(learner={"batch_size": 2, "lr": 1e6}, network={"hidden": [8]})
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=huge.network, learner_cfg=huge.learner, seed=0)
+    batch["reward"] = np.array([1.0, -1.0], np.float32)
+    with pytest.raises(DivergenceError, match=r"learner/q_m(ax|in)=.*above learner.divergence_limit=1e\+06"):
+        for _ in range(10):
+            learner.update(batch)
+    warn = Config(learner={"batch_size": 2, "lr": 1e6, "on_divergence": "warn"}, network={"hidden": [8]})
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=warn.network, learner_cfg=warn.learner, seed=0)
+    for _ in range(10):
+        learner.update(batch)
+    assert learner.diverged is not None and learner.updates == 10 and learner.diverged.update <= 10
 
 
 def test_numpy_q_matches_torch():
