@@ -251,3 +251,53 @@ def test_transition_ids_link_children_to_parents():
     assert len(ids) == 300
     roots = {int(ex.forest.id_base + i) for i in np.flatnonzero(ex.forest.parent[: ex.forest.n_nodes] < 0)}
     assert set(t.parent.tolist()) <= ids | roots
+
+
+def _path_depths(f) -> np.ndarray:
+    """Edges from each node to its root, by walking the parent index (not the forest's own counters)."""
+    depth = np.zeros(f.n_nodes, np.int64)
+    for i in range(f.n_nodes):
+        j = i
+        while f.parent[j] >= 0:
+            j = f.parent[j]
+            depth[i] += 1
+    return depth
+
+
+def test_step_count_is_the_depth_below_the_root():
+    """step_from is handed the forest's elapsed count; it must be the number of steps since the reset."""
+    ex = make_explorer("CartPole-v1", rollout_k=5, n_samples=400, n_roots=2)
+    ex.grow(400)
+    f = ex.forest
+    np.testing.assert_array_equal(f.elapsed[: f.n_nodes], _path_depths(f))
+
+
+def test_a_small_time_limit_truncates_as_gymnasium_does():
+    """env.max_episode_steps 6: each node's truncated/terminated flags and state match gym.make's TimeLimit,
+    replaying the node's action path from its root's state in a fresh Gymnasium env."""
+    import gymnasium as gym
+
+    limit = 6
+    cfg = Config(env={"id": "CartPole-v1", "max_episode_steps": limit}, tree={"rollout_k": 5, "n_samples": 600})
+    env = make_env(cfg.env)
+    ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=0, weights=random_weights(env.obs_dim, env.n_actions))
+    ex.grow(600)
+    f = ex.forest
+    depth = _path_depths(f)
+    assert depth.max() == limit and f.truncated[: f.n_nodes].any()  # the limit is reached, never passed
+    ref = gym.make("CartPole-v1", max_episode_steps=limit)
+    for i in range(f.n_nodes):
+        path = []
+        j = i
+        while f.parent[j] >= 0:
+            path.append(int(f.action[j]))
+            j = f.parent[j]
+        ref.reset(seed=0)
+        ref.unwrapped.state = np.array(f.state[j], dtype=np.float64)  # the root's hidden state
+        terminated = truncated = False
+        for a in reversed(path):
+            assert not (terminated or truncated)
+            _, _, terminated, truncated, _ = ref.step(a)
+        if path:
+            np.testing.assert_allclose(ref.unwrapped.state, f.state[i], rtol=1e-6, atol=1e-6)
+            assert (terminated, truncated) == (bool(f.terminated[i]), bool(f.truncated[i])), f"node {i}, depth {depth[i]}"
