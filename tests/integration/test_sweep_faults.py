@@ -91,15 +91,18 @@ def test_killed_trial_resumes_from_its_tune_checkpoint_with_the_same_totals(tmp_
 @pytest.mark.ray
 def test_interrupted_sweep_continues_with_resume(tmp_path):
     sweep_file = tmp_path / "three.yaml"
+    # long enough (≈ 10 s a trial) that the interrupt always lands while trials are left: the test must fail
+    # if Ctrl-C did nothing, so no clause may accept a sweep that finished on its own
+    slow = TINY.replace("learner.updates: 120", "learner.updates: 1500")
     sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_quick.yaml'}\nname: three\narms: [fixed_buffer]\n"
-                          f"seeds: [0, 1, 2]\nset: {{{TINY}}}\n")
+                          f"seeds: [0, 1, 2]\nset: {{{slow}}}\n")
     out = tmp_path / "out"
     proc = start_sweep(sweep_file, out)
-    first = wait_for(lambda: sorted((out / "three").glob("*/run/summary.json")), 240, proc)
+    wait_for(lambda: sorted((out / "three").glob("*/run/summary.json")), 240, proc)
     proc.send_signal(signal.SIGINT)  # Ctrl-C: Tune saves the experiment state and stops
     finish(proc, 120)
     done_before = {p: p.stat().st_mtime for p in sorted((out / "three").glob("*/run/summary.json"))}
-    assert 1 <= len(done_before) < 3 or len(first) == 3
+    assert 1 <= len(done_before) < 3, f"{len(done_before)} trials finished: the interrupt did not stop the sweep"
 
     code, log = finish(start_sweep(sweep_file, out, "--resume"), 300)
     assert code == 0, log[-3000:]
