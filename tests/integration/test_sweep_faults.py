@@ -93,7 +93,7 @@ def test_interrupted_sweep_continues_with_resume(tmp_path):
     sweep_file = tmp_path / "three.yaml"
     # long enough (≈ 10 s a trial) that the interrupt always lands while trials are left: the test must fail
     # if Ctrl-C did nothing, so no clause may accept a sweep that finished on its own
-    slow = TINY.replace("learner.updates: 120", "learner.updates: 1500")
+    slow = TINY.replace("learner.updates: 120", "learner.updates: 1500").replace("eval_every: 10,", "eval_every: 100,")
     sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_quick.yaml'}\nname: three\narms: [fixed_buffer]\n"
                           f"seeds: [0, 1, 2]\nset: {{{slow}}}\n")
     out = tmp_path / "out"
