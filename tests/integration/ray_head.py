@@ -22,6 +22,12 @@ dashboard address and the environment a client subprocess needs), and on exit
 sends SIGTERM, then SIGKILL, to the process group it started, by its id, and then
 to any process still carrying its temp root on its command line. It never runs
 ``ray stop`` (that kills every Ray process on the machine by name).
+
+The head dies with the process that started it, even when that process is killed
+(a pytest ended by a timeout): the ``ray start`` leader gets a parent-death signal
+(``prctl(PR_SET_PDEATHSIG, SIGTERM)`` in its preexec, Linux), and a watchdog process
+in a session of its own (``python ray_head.py --watchdog PARENT START PGID``) stops the
+whole group the same way ``_stop`` does once the parent is gone, then exits.
 """
 
 from __future__ import annotations
@@ -277,6 +283,65 @@ def _stop(proc: subprocess.Popen, pgid: int, temp_root: Path, grace_s: float) ->
     return "SIGKILL"
 
 
+def _die_with_parent() -> None:
+    """preexec_fn: SIGTERM this child when the thread that started it dies (Linux prctl)."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().decode(errors="replace").rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _start_time(pid: int) -> str | None:
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().decode(errors="replace").rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def start_watchdog(parent: int, pgid: int, temp_root: Path) -> subprocess.Popen:
+    """A process that outlives `parent` and stops the head's group once `parent` is gone (`--watchdog PARENT
+    START PGID`, the temp root in RAY_HEAD_WATCHDOG_ROOT)."""
+    return subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), "--watchdog", str(parent), str(_start_time(parent)), str(pgid)],
+        # the root by environment, not on the command line: our_processes() finds processes by it there
+        env={**os.environ, "RAY_HEAD_WATCHDOG_ROOT": str(temp_root)},
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,  # a signal to the test's own process group does not reach it
+    )
+
+
+def watchdog(parent: int, parent_start: str, pgid: int, temp_root: Path, poll_s: float = 0.5) -> str:
+    """Wait until `parent` (that very process: its start time guards against a reused pid) is gone or the head's
+    group has ended; in the first case stop the group: SIGTERM the leader, then SIGKILL what is left, by id."""
+    while True:
+        if not our_processes(pgid, temp_root):
+            return "head already gone"
+        if not _alive(parent) or _start_time(parent) != parent_start:
+            break
+        time.sleep(poll_s)
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pgid, signal.SIGTERM)  # the `ray start --block` leader: its id is the group's
+    deadline = time.monotonic() + 15
+    while our_processes(pgid, temp_root) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(pgid, signal.SIGKILL)
+    for pid, _ in our_processes(pgid, temp_root):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return "stopped the head"
+
+
 @contextlib.contextmanager
 def ray_head(
     base_dir: Path | str | None = None,
@@ -334,8 +399,10 @@ def ray_head(
         stdout=log_fh,
         stderr=subprocess.STDOUT,
         start_new_session=True,  # its own process group, id == proc.pid
+        preexec_fn=_die_with_parent,  # and it dies with us, even when we are killed
     )
     pgid = proc.pid
+    guard = start_watchdog(os.getpid(), pgid, temp_root)
     head = RayHead(
         dashboard_url=f"http://127.0.0.1:{ports['dashboard']}",
         gcs_address=f"127.0.0.1:{ports['gcs']}",
@@ -379,6 +446,11 @@ def ray_head(
         head.extra["stop_s"] = time.monotonic() - t_stop
         log_fh.close()
         head.extra["survivors"] = our_processes(pgid, temp_root)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            guard.wait(timeout=5)  # it sees the group gone and exits
+        if guard.poll() is None:
+            guard.kill()
+            guard.wait()
         t_clean = time.monotonic()
         if not head.extra["survivors"]:
             if remove_root:
@@ -389,3 +461,8 @@ def ray_head(
                 for d in temp_root.glob("session_*/runtime_resources"):
                     shutil.rmtree(d, ignore_errors=True)
         head.extra["cleanup_s"] = time.monotonic() - t_clean
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "--watchdog":
+        watchdog(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), Path(os.environ["RAY_HEAD_WATCHDOG_ROOT"]))
