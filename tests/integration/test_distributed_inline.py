@@ -137,3 +137,54 @@ def test_cli_resume_after_sigkill(tmp_path):
     full, resumed = load_buffer(tmp_path / "full"), load_buffer(out)
     for key in full:
         np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+
+
+TORN_DRIVER = """
+import io, os, signal, sys
+import numpy as np
+from rrt_ray.distributed import checkpoint
+
+real, writes = np.savez, []
+
+
+def savez_then_die(fh, **arrays):  # the 2nd checkpoint write: half its bytes reach the file, then SIGKILL
+    writes.append(1)
+    if len(writes) == 2:
+        buf = io.BytesIO()
+        real(buf, **arrays)
+        fh.write(buf.getvalue()[: len(buf.getvalue()) // 2])
+        fh.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+    real(fh, **arrays)
+
+
+checkpoint.np.savez = savez_then_die
+from rrt_ray.cli import main
+
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_cli_resume_after_the_driver_dies_mid_checkpoint_write(tmp_path):
+    """The driver (the learner's process) SIGKILLed halfway through writing its 2nd checkpoint: the 1st stays whole,
+    `rrt-ray run --resume DIR` continues from it and ends with the uninterrupted run's buffer."""
+    cfg_path = tmp_path / "online.yaml"
+    cfg = build_config({}, TINY_ONLINE)
+    cfg_path.write_text(cfg.to_yaml())
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    out = tmp_path / "cut"
+    killed = subprocess.run([sys.executable, "-c", TORN_DRIVER, "run", str(cfg_path), "--out", str(out)], cwd=REPO,
+                            env=env, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    torn = out / "checkpoint" / "rrt.npz.tmp"
+    assert torn.exists() and torn.stat().st_size > 0  # the write it died in
+    first = checkpoint.load_tree(out / "checkpoint" / "rrt.npz")  # the one before is whole (checksum checked)
+    assert int(first["received"]) > 0
+    done = subprocess.run([sys.executable, "-m", "rrt_ray", "run", "--resume", str(out)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "resuming the online loop from its checkpoint at update 100" in done.stderr
+    run(cfg, tmp_path / "full")
+    full, resumed = load_buffer(tmp_path / "full"), load_buffer(out)
+    for key in full:
+        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
