@@ -308,8 +308,11 @@ def save_online(ctx, arm: str, *, learner, buffer, rng, published, pool, receive
 
 def restore_pool(pool, workers: list[dict], restarts: list[int]) -> None:
     """Each explorer back to its checkpointed forest and RNG (it already holds the published weights)."""
-    pool.call_each("set_state", workers)
-    for slot, k in zip(getattr(pool, "slots", []), restarts):
-        slot.restarts = int(k)  # a later restart continues the deterministic seed sequence
+    slots = getattr(pool, "slots", [])
+    before = [s.restarts for s in slots]
+    pool.call_each("set_state", workers)  # an actor that dies meanwhile is rebuilt and then restored
+    for slot, k, b in zip(slots, restarts, before):
+        # a later restart continues the deterministic seed sequence; deaths during the restore still count
+        slot.restarts = int(k) + slot.restarts - b
 
 

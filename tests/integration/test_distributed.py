@@ -132,19 +132,67 @@ def test_killed_actor_is_restarted_and_the_run_completes(ray_local, tmp_path, mo
         assert len(z["action"]) == 1400
 
 
-def test_resume_distributed_keeps_the_totals(ray_local, tmp_path):
+def _resumed_at(err: str) -> int:
+    """The update a resumed online loop continued from (0 when it did not resume one)."""
+    import re
+
+    found = re.search(r"resuming the online loop from its checkpoint at update (\d+)", err)
+    return int(found.group(1)) if found else 0
+
+
+def test_resume_distributed_keeps_the_totals(ray_local, tmp_path, capfd):
     class Interrupt(Exception):
         pass
 
     def stop(row):
-        if row["updates"] == 400:
+        # after the loop's first checkpoint (update 400): the warm-up's 300 updates hold the evaluation at 200,
+        # and an interrupt there would leave no loop state, so the "resume" would quietly start over
+        if row["updates"] == 600:
             raise Interrupt
 
     cfg = build_config({}, {**ONLINE, "learner.updates": 800, "learner.eval_every": 200})
     with pytest.raises(Interrupt):
         run(cfg, tmp_path / "run", on_row=stop)
+    assert (tmp_path / "run" / "checkpoint" / "rrt.npz").exists()
+    capfd.readouterr()
     _, summary = run(cfg, None, resume=tmp_path / "run")
+    assert _resumed_at(capfd.readouterr().err) >= 400
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 1400 and arm["updates"] == 800 and arm["tree"]["tree/transitions"] == 1100
+    with np.load(tmp_path / "run" / "buffers" / "rrt.npz") as z:
+        assert len(z["action"]) == 1400
+
+
+def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypatch, capfd):
+    """Resume: explorer 0 dies just as it is handed its checkpointed forest. Its new life is rebuilt, restored,
+    and the run ends with the same totals, the death counted."""
+    class Interrupt(Exception):
+        pass
+
+    def stop(row):
+        if row["updates"] == 600:  # after the loop's checkpoint at 400 (200 is still in the warm-up's updates)
+            raise Interrupt
+
+    cfg = build_config({}, {**ONLINE, "learner.updates": 800, "learner.eval_every": 200})
+    with pytest.raises(Interrupt):
+        run(cfg, tmp_path / "run", on_row=stop)
+    call_each = ray_pool.RayPool.call_each
+    killed = []
+
+    def kill_then_call(self, method, args):
+        if method == "set_state" and not killed:
+            killed.append(True)
+            ray_local.kill(self.slots[0].handle, no_restart=False)  # Ray restarts it; the restore meets its death
+        return call_each(self, method, args)
+
+    monkeypatch.setattr(ray_pool.RayPool, "call_each", kill_then_call)
+    capfd.readouterr()
+    _, summary = run(cfg, None, resume=tmp_path / "run")
+    err = capfd.readouterr().err
+    assert _resumed_at(err) >= 400, err[-3000:]
+    assert killed and "explorer 0 (rrt) died" in err, err[-3000:]
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps"] == 1400 and arm["updates"] == 800 and arm["tree"]["tree/transitions"] == 1100
+    assert arm["explorer"]["explorer/restarts"] >= 1 and summary["explorer/restarts"] >= 1
     with np.load(tmp_path / "run" / "buffers" / "rrt.npz") as z:
         assert len(z["action"]) == 1400
