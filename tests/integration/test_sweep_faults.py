@@ -54,26 +54,35 @@ def last_result(trial_dir: Path) -> dict | None:
 
 
 @pytest.mark.ray
-def test_killed_trial_resumes_from_its_tune_checkpoint_with_the_same_totals(tmp_path):
+def test_trial_killed_twice_resumes_from_its_tune_checkpoint_with_the_same_totals(tmp_path):
+    """The trial's worker process is SIGKILLed, and then its retry too: each retry continues from the latest
+    Tune checkpoint (max_failures 2), and the totals are those of an uninterrupted run."""
     sweep_file = tmp_path / "online.yaml"
     sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_online.yaml'}\narms: [rrt_online]\nseeds: [0]\n"
                           f"set: {{{LONGER}}}\nmax_failures: 2\n")
     out = tmp_path / "out"
     proc = start_sweep(sweep_file, out)
+    killed: list[dict] = []
 
     def checkpointed_trial():
         for trial in (out / "online").glob("*_arm=*"):
             result = last_result(trial)
-            if result and result.get("updates", 0) >= 100 and list(trial.glob("checkpoint_*")):
+            if (result and result.get("updates", 0) >= 100 + 300 * len(killed) and list(trial.glob("checkpoint_*"))
+                    and all(result["pid"] != k["pid"] for k in killed)):  # a life not killed yet, checkpointed
                 return trial, result
         return None
 
-    trial, result = wait_for(checkpointed_trial, 240, proc)
-    os.kill(result["pid"], signal.SIGKILL)  # the trial's worker process dies mid-run
+    for _ in range(2):
+        trial, result = wait_for(checkpointed_trial, 240, proc)
+        os.kill(result["pid"], signal.SIGKILL)  # the trial's worker process dies mid-run
+        killed.append(result)
     code, log = finish(proc, 300)
     assert code == 0, log[-3000:]
-    assert (trial / "error.txt").exists(), log[-3000:]  # Tune saw the failure...
-    summary = json.loads((trial / "run" / "summary.json").read_text())  # ...and the retry finished it
+    assert (trial / "error.txt").exists(), log[-3000:]  # Tune saw the failures...
+    lives = {json.loads(line)["pid"] for line in (trial / "result.json").read_text().splitlines()}
+    assert len(lives) == 3, lives  # ...ran it three times, each retry in a new process...
+    assert log.count("resuming the online loop from its checkpoint") == 2, log[-3000:]  # ...from a checkpoint...
+    summary = json.loads((trial / "run" / "summary.json").read_text())  # ...and the last retry finished it
 
     direct = tmp_path / "direct"
     overrides = ["run.mode=online", "run.arms=[rrt]", "run.seed=0", *[f"{kv.split(':')[0].strip()}={kv.split(':', 1)[1].strip()}"
