@@ -287,15 +287,25 @@ def main(dir: str | Path, out: str | Path | None = None) -> Path:
         raise ConfigError(f"report: {str(root)!r} is not a folder (expected a run folder or a folder holding run folders)")
     run_dirs, unfinished = find_run_dirs(root)
     runs, notes = [], []
+    diverged = 0
     for d in run_dirs:
         try:
             runs += load_run(d)
+            summary = json.loads((d / "summary.json").read_text())
+            for div in summary.get("diverged", []):
+                stopped = div["arm"].split(":")[0] not in summary["arms"]
+                diverged += stopped
+                notes.append(f"diverged: {div['arm']} at update {div['update']} ({div['quantity']}={div['value']}) in "
+                             f"`{d}`; " + ("the arm was stopped and is not in the tables" if stopped else
+                                           "the arm went on (learner.on_divergence=warn): its figures are in the tables"))
         except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as err:
             notes.append(f"skipped `{d}`: {type(err).__name__}: {err}")
     notes += [f"unfinished (evaluations.csv but no summary.json), not in the tables: `{d}`" for d in unfinished]
     if not runs:
         extra = f"; {len(unfinished)} unfinished run folder(s) without summary.json" if unfinished else ""
-        extra += f"; {len(notes) - len(unfinished)} unreadable" if len(notes) > len(unfinished) else ""
+        extra += f"; {diverged} diverged arm(s), stopped before they finished" if diverged else ""
+        unreadable = len(notes) - len(unfinished) - diverged
+        extra += f"; {unreadable} unreadable" if unreadable else ""
         raise ConfigError(f"report: no run folders under {str(root)!r} (expected summary.json with config.yaml beside "
                           f"it, as `rrt-ray run` writes{extra})")
     seen: dict[tuple, Path] = {}

@@ -242,6 +242,8 @@ def test_divergence_stops_the_run_with_one_line_and_the_summary_says_so(tmp_path
     assert summary["status"] == "diverged" and summary["diverged"][0]["arm"] == "rrt"
     assert summary["arms"] == {} and "arms not run: fixed_buffer, dqn" in summary["notes"][-1]
     assert len((out / "evaluations.csv").read_text().splitlines()) >= 2  # what was evaluated before is kept
+    report = cli("report", out, cwd=tmp_path)  # no finished arm to tabulate: says why, in one line
+    assert report.returncode == 2 and "1 diverged arm(s), stopped before they finished" in report.stderr
 
 
 def test_divergence_warn_goes_on_and_records_it(tmp_path):
