@@ -125,15 +125,21 @@ def _resume_hint(run_dir):
 
 
 def _sweep(args) -> int:
-    from rrt_ray.tune.tuner import sweep
-
     import shlex
 
+    from rrt_ray.tune.tuner import sweep, unfinished
+
     overrides = dict(parse_override(o) for o in args.overrides)
-    again = [args.sweep, *(f"--set {o}" for o in args.overrides), *(["--out", args.out] if args.out else [])]
-    args.continue_with = "rrt-ray sweep " + " ".join(shlex.quote(a) if not a.startswith("--set ") else
-                                                     "--set " + shlex.quote(a[6:]) for a in again) + " --resume"
+    again = ["rrt-ray", "sweep", args.sweep, *[a for o in args.overrides for a in ("--set", o)]]
+    again += ["--out", args.out] if args.out else []
+    again += ["--no-report"] if args.no_report else []
+    args.continue_with = shlex.join([*again, "--resume"])
     experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
+    left = unfinished(grid)
+    if left:  # Tune caught the Ctrl-C itself, saved the experiment and returned
+        print(f"rrt-ray: interrupted with {len(left)} trial(s) unfinished; continue with: {args.continue_with}",
+              file=sys.stderr)
+        return 130
     if not args.no_report:
         from rrt_ray.report import tables
 

@@ -115,6 +115,11 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     return experiment, grid, errors
 
 
+def unfinished(grid) -> list[str]:
+    """Trial folders that neither finished (run/summary.json) nor failed: a Ctrl-C stopped the sweep before them."""
+    return [str(r.path) for r in grid if r.error is None and not (Path(r.path) / "run" / "summary.json").is_file()]
+
+
 def _dirname(trial) -> str:
     t = trial.config["trial"]
     return f"{trial.trial_id}_{trial_name(t)}".replace("/", "_")[:120]

@@ -109,7 +109,9 @@ def test_interrupted_sweep_continues_with_resume(tmp_path):
     proc = start_sweep(sweep_file, out)
     wait_for(lambda: sorted((out / "three").glob("*/run/summary.json")), 240, proc)
     proc.send_signal(signal.SIGINT)  # Ctrl-C: Tune saves the experiment state and stops
-    finish(proc, 120)
+    code, log = finish(proc, 120)
+    assert code == 130, log[-3000:]
+    assert f"continue with: rrt-ray sweep {sweep_file} --out {out} --no-report --resume" in log, log[-3000:]
     done_before = {p: p.stat().st_mtime for p in sorted((out / "three").glob("*/run/summary.json"))}
     assert 1 <= len(done_before) < 3, f"{len(done_before)} trials finished: the interrupt did not stop the sweep"
 
