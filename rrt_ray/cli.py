@@ -119,7 +119,8 @@ def _resume_hint(run_dir):
     def hint() -> str:
         if (Path(run_dir) / "checkpoint" / "config.yaml").is_file():
             return f"; continue with: rrt-ray run --resume {shlex.quote(str(run_dir))}"
-        return f"; nothing to resume yet in {run_dir} (interrupted before the first checkpoint): run it again"
+        return (f"; nothing to resume in {run_dir} yet (interrupted before its checkpoint was written): "
+                f"start it again with --overwrite")
 
     return hint
 

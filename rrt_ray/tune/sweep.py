@@ -140,6 +140,14 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tup
     if not isinstance(base, dict):
         raise ConfigError(f"base: {base_path} must hold a mapping of sections, got {type(base).__name__}")
     fixed = {**sweep.set, **(overrides or {})}
+    for key in sorted(set(sweep.grid) & set(sweep.search)):
+        raise ConfigError(f"{key}: both in grid and in search (a trial would silently take the search value); "
+                          f"give it one of them")
+    for key in sorted(set(fixed) & (set(sweep.grid) | set(sweep.search))):
+        where = "--set" if key in (overrides or {}) else "set"
+        axis = "grid" if key in sweep.grid else "search"
+        raise ConfigError(f"{where} {key}: is also a {axis} axis (the {axis} value would silently win); "
+                          f"give it one of them")
     trials = expand(sweep)
     for trial in trials:  # every trial's config must validate before anything runs
         try:
