@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    args.continue_with = None  # the command that continues this one after an interrupt, once there is one
+    args.continue_with = lambda: ""  # after Ctrl-C: "; continue with: <command>", once there is one
     try:
         return {"run": _run, "sweep": _sweep, "report": _report, "configs": _configs}[args.command](args)
     except ConfigError as err:
@@ -63,9 +63,7 @@ def main(argv: list[str] | None = None) -> int:
               f"learner.on_divergence=warn to go on)", file=sys.stderr)
         raise SystemExit(1)
     except KeyboardInterrupt:
-        hint = args.continue_with() if callable(args.continue_with) else (
-            f"; continue with: {args.continue_with}" if args.continue_with else "")
-        print(f"rrt-ray: interrupted{hint}", file=sys.stderr)
+        print(f"rrt-ray: interrupted{args.continue_with()}", file=sys.stderr)
         raise SystemExit(130)
     except OSError as err:  # a folder that cannot be written, a full disk: one line, not a traceback
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
@@ -134,12 +132,12 @@ def _sweep(args) -> int:
     again = ["rrt-ray", "sweep", args.sweep, *[a for o in args.overrides for a in ("--set", o)]]
     again += ["--out", args.out] if args.out else []
     again += ["--no-report"] if args.no_report else []
-    args.continue_with = shlex.join([*again, "--resume"])
+    resume = shlex.join([*again, "--resume"])
+    args.continue_with = lambda: f"; continue with: {resume}"
     experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
     left = unfinished(grid)
     if left:  # Tune caught the Ctrl-C itself, saved the experiment and returned
-        print(f"rrt-ray: interrupted with {len(left)} trial(s) unfinished; continue with: {args.continue_with}",
-              file=sys.stderr)
+        print(f"rrt-ray: interrupted with {len(left)} trial(s) unfinished; continue with: {resume}", file=sys.stderr)
         return 130
     if not args.no_report:
         from rrt_ray.report import tables
