@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -66,7 +67,13 @@ def trainable(params: dict[str, Any]) -> None:
         else:
             tune.report(metrics)
 
-    run(cfg, run_dir, resume=resume, on_row=on_row)
+    from rrt_ray.errors import DivergenceError
+
+    try:
+        # a retry that died before its first checkpoint starts its own trial folder afresh
+        run(cfg, run_dir, resume=resume, on_row=on_row, overwrite=resume is None)
+    except DivergenceError as err:  # not a fault a retry could cure: the trial ends, its summary says why
+        print(f"rrt-ray: trial stopped: {err}", file=sys.stderr)
 
 
 def resources(num_actors: int, cpus_per_actor: float):
@@ -106,6 +113,11 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     grid = tuner.fit()
     errors = [r.error for r in grid if r.error is not None]
     return experiment, grid, errors
+
+
+def unfinished(grid) -> list[str]:
+    """Trial folders that neither finished (run/summary.json) nor failed: a Ctrl-C stopped the sweep before them."""
+    return [str(r.path) for r in grid if r.error is None and not (Path(r.path) / "run" / "summary.json").is_file()]
 
 
 def _dirname(trial) -> str:
