@@ -15,6 +15,7 @@ import numpy as np
 from rrt_ray.config import EnvConfig
 from rrt_ray.envs import make_env
 from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.threads import blas_pinned
 
 
 def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
@@ -56,9 +57,10 @@ class Evaluator:
 
     def __call__(self, weights: Weights) -> dict[str, float]:
         q = NumpyQ(weights, self.activation)
-        both, steps = greedy_returns(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
+        with blas_pinned():  # numpy's BLAS at one thread; a learner in this process keeps torch's threads
+            both, steps = greedy_returns(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
+            paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])
         returns, val = both[:len(self.seeds)], both[len(self.seeds):]
-        paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])
         self.env_steps += steps + paper_steps
         out = {
             "eval/return_mean": float(returns.mean()),

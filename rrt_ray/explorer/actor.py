@@ -13,6 +13,8 @@ import os
 import ray
 import torch
 
+from rrt_ray.learner.threads import pin_blas_for_process
+
 
 class NotBuilt(RuntimeError):
     """A call reached a life of the actor that the driver has not built yet (a restart it has not seen)."""
@@ -21,6 +23,7 @@ class NotBuilt(RuntimeError):
 class ExplorerShell:
     def __init__(self):
         torch.set_num_threads(1)  # actors share the machine's cores with each other and the learner
+        pin_blas_for_process(1)  # and numpy's BLAS (the explorers' Q forwards) at one thread too
         # built by the driver's first call, not here: a Ray restart re-runs __init__ with no
         # object-store arguments to lose, and the driver's `build` then re-seeds and re-syncs it
         self.worker = None

@@ -11,6 +11,7 @@ import numpy as np
 from rrt_ray.envs import make_env
 from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.threads import blas_pinned
 from rrt_ray.types import Transitions
 
 
@@ -43,6 +44,10 @@ class _EpisodeCollector:
         raise NotImplementedError
 
     def grow(self, n: int) -> Transitions:
+        with blas_pinned():  # numpy's BLAS at one thread for the Q forwards; torch's threads untouched
+            return self._grow(n)
+
+    def _grow(self, n: int) -> Transitions:
         env = self.env
         obs = np.zeros((n, env.obs_dim), np.float32)
         next_obs = np.zeros_like(obs)

@@ -15,6 +15,7 @@ import numpy as np
 from rrt_ray.envs import make_env
 from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.threads import blas_pinned
 from rrt_ray.tree import Forest, guidance
 from rrt_ray.types import Transitions
 
@@ -42,16 +43,22 @@ class Explorer:
         self.extra_roots = 0
         self.reembeds = 0
         self.reset_seeds: list[int] = []
-        self.set_weights(version, weights)
-        for _ in range(tree_cfg.n_roots):
-            self._add_root()
+        with blas_pinned():
+            self.set_weights(version, weights)
+            for _ in range(tree_cfg.n_roots):
+                self._add_root()
 
     # -- weights -------------------------------------------------------------------------------
     def set_weights(self, version: int, weights: Weights | None) -> None:
         """Adopt new Q weights and re-embed the whole forest in one batched forward pass.
 
         `weights=None` means no guide: Q = 0, a uniform rollout policy (for euclidean_state forests).
+        numpy's BLAS runs at one thread here and in grow() (`blas_pinned`).
         """
+        with blas_pinned():
+            self._set_weights(version, weights)
+
+    def _set_weights(self, version: int, weights: Weights | None) -> None:
         self.version = int(version)
         self.q = NumpyQ(weights, self.activation) if weights is not None else _ZeroQ(self.env.n_actions)
         self._targets = self._targets[:0]
@@ -144,6 +151,10 @@ class Explorer:
         from B distinct nearest nodes advance in lockstep so their children share one batched
         Q forward; each target's nearest search then misses the other B-1 rollouts' newest nodes.
         """
+        with blas_pinned():
+            return self._grow(n)
+
+    def _grow(self, n: int) -> Transitions:
         forest, env, B = self.forest, self.env, self.cfg.rollout_batch
         first = forest.n_nodes
         made = 0

@@ -1,0 +1,38 @@
+"""numpy's BLAS at one thread wherever collectors and evaluators run Q forwards (threadpoolctl).
+
+OpenBLAS threads a [16, 256] @ [256, 256] product; on a shared 2-core machine the threads wait on
+each other and rollout_batch 16 ran slower than 1 (issue 10). `blas_pinned()` limits only the BLAS
+libraries numpy (and scipy) loaded, for the duration of a `with` block: torch's intra-op threads
+(its own OpenMP pool) are left as configured, so a learner in the same process keeps them.
+`pin_blas_for_process()` is the same limit for a whole process (an explorer actor's).
+"""
+
+from __future__ import annotations
+
+from threadpoolctl import ThreadpoolController
+
+_controller: ThreadpoolController | None = None
+_process_limit = None
+
+
+def _get() -> ThreadpoolController:
+    global _controller
+    if _controller is None:  # library discovery is ~0.1 ms: done once, entering a limit is then ~10 us
+        _controller = ThreadpoolController()
+    return _controller
+
+
+def blas_pinned(threads: int = 1):
+    """Context manager: numpy's BLAS at `threads` threads inside the block, restored after it."""
+    return _get().limit(limits=threads, user_api="blas")
+
+
+def pin_blas_for_process(threads: int = 1) -> None:
+    """BLAS at `threads` threads for the rest of this process (kept alive here, never restored)."""
+    global _process_limit
+    _process_limit = _get().limit(limits=threads, user_api="blas")
+
+
+def blas_threads() -> list[int]:
+    """Current thread counts of the BLAS libraries loaded in this process (for tests and benchmarks)."""
+    return [lib.num_threads for lib in ThreadpoolController().select(user_api="blas").lib_controllers]
