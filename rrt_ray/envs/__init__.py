@@ -4,8 +4,8 @@ The plug-in API (README, "Plugging in another env"): the `RestorableEnv` protoco
 class `GymnasiumRestorable`, and `register(EnvSpec(...))`; or the restore hooks on the env class.
 """
 
-from rrt_ray.envs.protocol import GymnasiumRestorable, RestorableEnv, StepResult
+from rrt_ray.envs.protocol import BatchedEnv, BatchStep, GymnasiumRestorable, RestorableEnv, StepResult
 from rrt_ray.envs.registry import EnvSpec, get_spec, make_env, register, registered_ids
 
-__all__ = ["RestorableEnv", "StepResult", "GymnasiumRestorable", "EnvSpec", "get_spec", "make_env", "register",
+__all__ = ["RestorableEnv", "StepResult", "BatchStep", "BatchedEnv", "GymnasiumRestorable", "EnvSpec", "get_spec", "make_env", "register",
            "registered_ids"]

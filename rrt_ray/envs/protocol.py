@@ -24,6 +24,16 @@ class StepResult(NamedTuple):
     truncated: bool
 
 
+class BatchStep(NamedTuple):
+    """`StepResult` for B states at once (`GymnasiumRestorable.step_many`), one row per state."""
+
+    state: np.ndarray  # (B, state_dim) float64
+    obs: np.ndarray  # (B, obs_dim) float32
+    reward: np.ndarray  # (B,) float64
+    terminated: np.ndarray  # (B,) bool
+    truncated: np.ndarray  # (B,) bool
+
+
 @runtime_checkable
 class RestorableEnv(Protocol):
     """An env the tree can branch from: read a hidden state, restore it, observe it, bound it.
@@ -53,6 +63,17 @@ class RestorableEnv(Protocol):
 
     def sample_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n random hidden states inside (state_low, state_high): the tree's random targets."""
+
+
+@runtime_checkable
+class BatchedEnv(Protocol):
+    """Optional: an env that also steps B states at once (GymnasiumRestorable provides both members;
+    `batched` is True only where the adapter defines its vectorised dynamics)."""
+
+    batched: bool
+
+    def step_many(self, states: np.ndarray, elapsed_steps: np.ndarray, actions: np.ndarray) -> BatchStep:
+        """`step_from` for each row of `states` (B, state_dim), equal to it row by row."""
 
 
 def gymnasium_spec(name: str, shown: str | None = None):
@@ -95,6 +116,11 @@ class GymnasiumRestorable:
     targets), implements `observe(state)`, and overrides `_write_state`/`_read_state` when the
     hidden state is not the unwrapped env's `state` attribute; `shaping_bonus` only for
     env.reward_shaping='public_code'. Register it with `rrt_ray.envs.register(EnvSpec(...))`.
+
+    Optional: `_dynamics_many(states, actions) -> (next_states, rewards, terminated)`, the env's own
+    step for B states at once in numpy, equal to Gymnasium's. When an adapter defines it, `batched`
+    is True and tree.rollout_batch > 1 steps its B rollouts with one `step_many` call; without it
+    (or with reward shaping) the tree steps them one at a time. The evaluator always uses `step_from`.
     """
 
     id: str = ""
@@ -179,6 +205,24 @@ class GymnasiumRestorable:
     def observe(self, state: np.ndarray) -> np.ndarray:
         raise ConfigError(f"env.id={self.id!r}: adapter {type(self).__name__} must implement observe(state)")
 
+    @property
+    def batched(self) -> bool:
+        """True when `step_many` is the env's own vectorised step (else callers step one at a time)."""
+        return overrides(type(self), "_dynamics_many") and not self._shape
+
+    def _dynamics_many(self, states: np.ndarray, actions: np.ndarray):
+        raise NotImplementedError(f"{type(self).__name__} has no batched dynamics")
+
+    def _observe_batch(self, states: np.ndarray) -> np.ndarray:
+        return self.observe_many(states)
+
+    def step_many(self, states: np.ndarray, elapsed_steps: np.ndarray, actions: np.ndarray) -> BatchStep:
+        """`step_from` for each row: B states, their step counts and actions (only when `batched`)."""
+        states = np.asarray(states, np.float64)
+        next_states, reward, terminated = self._dynamics_many(states, np.asarray(actions, np.int64))
+        truncated = (np.asarray(elapsed_steps) + 1 >= self.max_episode_steps) & ~terminated
+        return BatchStep(next_states, self._observe_batch(next_states), reward, terminated, truncated)
+
     def sample_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(self.state_low, self.state_high, size=(n, self.state_dim))
 
@@ -202,6 +246,37 @@ class CartPole(GymnasiumRestorable):
     def observe(self, state):
         return np.asarray(state, np.float32)
 
+    def _observe_batch(self, states):
+        return states.astype(np.float32)
+
+    def _dynamics_many(self, states, actions):
+        # gymnasium/envs/classic_control/cartpole.py step(), operation for operation, on columns
+        e = self.env
+        x, x_dot, theta, theta_dot = states.T
+        force = np.where(actions == 1, e.force_mag, -e.force_mag)
+        costheta = np.cos(theta)
+        sintheta = np.sin(theta)
+        temp = (force + e.polemass_length * np.square(theta_dot) * sintheta) / e.total_mass
+        thetaacc = (e.gravity * sintheta - costheta * temp) / (
+            e.length * (4.0 / 3.0 - e.masspole * np.square(costheta) / e.total_mass))
+        xacc = temp - e.polemass_length * thetaacc * costheta / e.total_mass
+        if e.kinematics_integrator == "euler":
+            x = x + e.tau * x_dot
+            x_dot = x_dot + e.tau * xacc
+            theta = theta + e.tau * theta_dot
+            theta_dot = theta_dot + e.tau * thetaacc
+        else:
+            x_dot = x_dot + e.tau * xacc
+            x = x + e.tau * x_dot
+            theta_dot = theta_dot + e.tau * thetaacc
+            theta = theta + e.tau * theta_dot
+        terminated = ((x < -e.x_threshold) | (x > e.x_threshold)
+                      | (theta < -e.theta_threshold_radians) | (theta > e.theta_threshold_radians))
+        # a restored state is live (steps_beyond_terminated None): 1.0 on every step, the falling one too
+        reward = np.where(terminated, -1.0 if e._sutton_barto_reward else 1.0,
+                          0.0 if e._sutton_barto_reward else 1.0)
+        return np.stack((x, x_dot, theta, theta_dot), axis=1), reward, terminated
+
 
 class MountainCar(GymnasiumRestorable):
     id = "MountainCar-v0"
@@ -218,6 +293,21 @@ class MountainCar(GymnasiumRestorable):
 
     def observe(self, state):
         return np.asarray(state, np.float32)
+
+    def _observe_batch(self, states):
+        return states.astype(np.float32)
+
+    def _dynamics_many(self, states, actions):
+        # gymnasium/envs/classic_control/mountain_car.py step(), on columns
+        e = self.env
+        position, velocity = states[:, 0], states[:, 1]
+        velocity = velocity + ((actions - 1) * e.force + np.cos(3 * position) * (-e.gravity))
+        velocity = np.clip(velocity, -e.max_speed, e.max_speed)
+        position = position + velocity
+        position = np.clip(position, e.min_position, e.max_position)
+        velocity = np.where((position == e.min_position) & (velocity < 0), 0.0, velocity)
+        terminated = (position >= e.goal_position) & (velocity >= e.goal_velocity)
+        return np.stack((position, velocity), axis=1), np.full(len(states), -1.0), terminated
 
     def shaping_bonus(self, next_state):
         # public code: +10 * (g * height + v^2 / 2), not potential-based
@@ -236,9 +326,70 @@ class Acrobot(GymnasiumRestorable):
         s = np.asarray(state, np.float64)
         return np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]], dtype=np.float32)
 
+    def _observe_batch(self, states):
+        c, s = np.cos(states[:, :2]), np.sin(states[:, :2])
+        return np.stack((c[:, 0], s[:, 0], c[:, 1], s[:, 1], states[:, 2], states[:, 3]), axis=1).astype(np.float32)
+
+    def _dynamics_many(self, states, actions):
+        # gymnasium/envs/classic_control/acrobot.py step(): rk4 over _dsdt, wrap, bound, on columns
+        e = self.env
+        if e.torque_noise_max > 0:  # noise draws from the env's own generator, one state at a time
+            raise NotImplementedError("Acrobot with torque noise has no batched dynamics")
+        torque = np.asarray(e.AVAIL_TORQUE, np.float64)[actions]
+        y0 = np.concatenate((states, torque[:, None]), axis=1)
+        dt = e.dt - 0
+        dt2 = dt / 2.0
+        k1 = self._dsdt_many(y0)
+        k2 = self._dsdt_many(y0 + dt2 * k1)
+        k3 = self._dsdt_many(y0 + dt2 * k2)
+        k4 = self._dsdt_many(y0 + dt * k3)
+        ns = (y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))[:, :4]
+        ns[:, 0] = _wrap(ns[:, 0], -np.pi, np.pi)
+        ns[:, 1] = _wrap(ns[:, 1], -np.pi, np.pi)
+        ns[:, 2] = np.minimum(np.maximum(ns[:, 2], -e.MAX_VEL_1), e.MAX_VEL_1)
+        ns[:, 3] = np.minimum(np.maximum(ns[:, 3], -e.MAX_VEL_2), e.MAX_VEL_2)
+        terminated = -np.cos(ns[:, 0]) - np.cos(ns[:, 1] + ns[:, 0]) > 1.0
+        return ns, np.where(terminated, 0.0, -1.0), terminated
+
+    def _dsdt_many(self, y):
+        e = self.env
+        m1, m2, l1 = e.LINK_MASS_1, e.LINK_MASS_2, e.LINK_LENGTH_1
+        lc1, lc2, I1, I2, g = e.LINK_COM_POS_1, e.LINK_COM_POS_2, e.LINK_MOI, e.LINK_MOI, 9.8
+        a = y[:, 4]
+        theta1, theta2, dtheta1, dtheta2 = y[:, 0], y[:, 1], y[:, 2], y[:, 3]
+        cos, sin, pi = np.cos, np.sin, np.pi
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos(theta2)) + I1 + I2
+        d2 = m2 * (lc2**2 + l1 * lc2 * cos(theta2)) + I2
+        phi2 = m2 * lc2 * g * cos(theta1 + theta2 - pi / 2.0)
+        phi1 = (-m2 * l1 * lc2 * dtheta2**2 * sin(theta2) - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin(theta2)
+                + (m1 * lc1 + m2 * l1) * g * cos(theta1 - pi / 2) + phi2)
+        if e.book_or_nips == "nips":
+            ddtheta2 = (a + d2 / d1 * phi1 - phi2) / (m2 * lc2**2 + I2 - d2**2 / d1)
+        else:
+            ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin(theta2) - phi2) / (
+                m2 * lc2**2 + I2 - d2**2 / d1)
+        ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
+        return np.stack((dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros_like(a)), axis=1)
+
     def shaping_bonus(self, next_state):
         # public code: +0.01 * tip height
         return 0.01 * float(-np.cos(next_state[0]) - np.cos(next_state[0] + next_state[1]))
+
+
+def _wrap(x: np.ndarray, m: float, M: float) -> np.ndarray:
+    """Gymnasium's acrobot.wrap for every element: the same repeated subtraction / addition."""
+    diff = M - m
+    while True:
+        over = x > M
+        if not over.any():
+            break
+        x = np.where(over, x - diff, x)
+    while True:
+        under = x < m
+        if not under.any():
+            break
+        x = np.where(under, x + diff, x)
+    return x
 
 
 class RestorableWrapper(GymnasiumRestorable):

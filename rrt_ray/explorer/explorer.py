@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrt_ray.envs import make_env
+from rrt_ray.envs import BatchedEnv, make_env
 from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
@@ -25,6 +25,8 @@ class Explorer:
                  activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
         self.env = make_env(env_cfg)
         self.cfg = tree_cfg
+        # rollout_batch > 1 steps its rollouts with the env's vectorised dynamics when it has them
+        self._batched = tree_cfg.rollout_batch > 1 and isinstance(self.env, BatchedEnv) and self.env.batched
         self.rng = np.random.default_rng(seed)
         self.reset_seed_limit = reset_seed_limit  # evaluation seeds start here; training resets stay below
         self.goal_on_termination = goal_on_termination
@@ -171,6 +173,10 @@ class Explorer:
                 else:
                     active.append(self._start_rollout())
             budget = n - made
+            if self._batched and min(len(active), budget) > 1:
+                made += self._lockstep(active, budget)
+                active[:] = [r for r in active if r[1] > 0]
+                continue
             results = []  # (rollout it advances or None, node, action, step result)
             for rollout in active[:budget]:
                 node = rollout[0]
@@ -207,6 +213,38 @@ class Explorer:
             active[:] = [r for r in active if r[1] > 0]  # unfinished rollouts resume on the next grow()
         self.env_steps += n
         return forest.transitions(first)
+
+    def _lockstep(self, active: list[list[int]], budget: int) -> int:
+        """One step of every active rollout (up to `budget` children) through the env's batched
+        dynamics (`step_many`), one Q forward and one vectorised forest insert; returns the children made.
+        The same children, in the same order, as the one-at-a-time path."""
+        forest = self.forest
+        movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
+        for rollout in active[:budget]:
+            node = rollout[0]
+            action = self._pick_action(node)
+            acts = [action]
+            if self.cfg.expand == "all":
+                acts += [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
+            for a in acts[: budget - len(nodes)]:
+                movers.append(rollout if a == action else None)
+                nodes.append(node)
+                actions.append(a)
+            if len(nodes) == budget:
+                break
+        nodes_a, actions_a = np.asarray(nodes, np.int64), np.asarray(actions, np.int64)
+        res = self.env.step_many(forest.state[nodes_a], forest.elapsed[nodes_a], actions_a)
+        q = self.q(res.obs)
+        probs = guidance.softmax(q, self.cfg.temperature)
+        feats = self._features(q, probs, res.state)
+        children = forest.add_children(nodes_a, actions_a, res.state, res.obs, res.reward, res.terminated,
+                                       res.truncated, probs, feats, self.version)
+        done = (res.terminated | res.truncated).tolist()
+        for rollout, child, end in zip(movers, children.tolist(), done):
+            if rollout is not None:
+                rollout[0] = child
+                rollout[1] = 0 if end else rollout[1] - 1
+        return len(nodes)
 
     def stats(self) -> dict[str, float]:
         s = self.forest.stats(self.goal_on_termination)

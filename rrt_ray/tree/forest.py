@@ -73,6 +73,15 @@ class Forest:
         self.n_nodes = i + 1
         return i
 
+    def _reserve_many(self, k: int) -> np.ndarray:
+        """Indices of k new nodes (capacity doubled as often as needed)."""
+        first = self.n_nodes
+        while first + k > self.capacity:
+            self.n_nodes = self.capacity
+            self._reserve()
+        self.n_nodes = first + k
+        return np.arange(first, first + k)
+
     def _set_key(self, i: int, feature: np.ndarray) -> None:
         row = self.key[i]
         row[:-1] = feature
@@ -115,6 +124,36 @@ class Forest:
         if tried.all():
             self._invalidate(parent)
         return i
+
+    def add_children(self, parents: np.ndarray, actions: np.ndarray, states, obs, rewards, terminated,
+                     truncated, probs, features, version: int) -> np.ndarray:
+        """`add_child` for k edges at once (the lockstep path); a parent may appear more than once
+        (tree.expand = all), a new child is never a parent here. Returns the children's indices."""
+        idx = self._reserve_many(len(parents))
+        self.state[idx] = states
+        self.obs[idx] = obs
+        self.probs[idx] = probs
+        self.parent[idx] = parents
+        self.action[idx] = actions
+        self.reward[idx] = rewards
+        self.terminated[idx] = terminated
+        self.truncated[idx] = truncated
+        self.elapsed[idx] = self.elapsed[parents] + 1
+        self.depth[idx] = self.depth[parents] + 1
+        self.root[idx] = self.root[parents]
+        self.version[idx] = version
+        key = self.key[idx]
+        key[:, :-1] = features
+        key[:, -1] = -(key[:, :-1] * key[:, :-1]).sum(1) if self._sq_bias else 0.0
+        ended = np.asarray(terminated) | np.asarray(truncated)
+        key[ended] = 0.0
+        key[ended, -1] = -guidance.INVALID_BIAS
+        self.key[idx] = key
+        self.tried[parents, actions] = True
+        full = parents[self.tried[parents].all(axis=1)]
+        self.key[full] = 0.0
+        self.key[full, -1] = -guidance.INVALID_BIAS
+        return idx
 
     # -- search ------------------------------------------------------------------------------
     def valid_mask(self) -> np.ndarray:

@@ -122,6 +122,8 @@ def test_the_protocol_covers_what_the_tree_collectors_and_evaluator_call():
     from rrt_ray.envs import RestorableEnv
 
     members = {n for n in dir(RestorableEnv) if not n.startswith("_")} | set(RestorableEnv.__annotations__)
+    from rrt_ray.envs.protocol import BatchedEnv  # the optional batched step (tree.rollout_batch > 1)
+    members |= {n for n in dir(BatchedEnv) if not n.startswith("_")} | set(BatchedEnv.__annotations__)
     used = set()
     for rel in ("rrt_ray/explorer/explorer.py", "rrt_ray/explorer/collectors.py", "rrt_ray/evaluation/evaluate.py"):
         used |= _env_calls(ROOT / rel)
