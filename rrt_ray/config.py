@@ -134,6 +134,9 @@ class TreeConfig(_Section):
     """B rollouts advanced in lockstep to batch their Q forwards; 1 = Algorithm 1 exactly"""
     target_batch: int = Field(default=1024, ge=1)
     """random targets drawn and embedded per batch (one batched Q forward)"""
+    search: Literal["exact", "kdtree"] = "exact"
+    """nearest-node search: exact = a scan of every node per search (the reference); kdtree = the same node
+    (same best score, same tie set, same random pick), sublinear in N: k-d trees over blocks of the forest"""
 
     @model_validator(mode="after")
     def _target_fits_metric(self):

@@ -37,9 +37,10 @@ class Explorer:
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
                              capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
                              score_dtype=tree_cfg.score_dtype,
-                             id_base=id_base(seed))
+                             id_base=id_base(seed), search=tree_cfg.search)
         self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
+        self._slot = 0  # targets taken from the current batch
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
         self.env_steps = 0
         self.extra_roots = 0
@@ -109,11 +110,15 @@ class Explorer:
         margin = self.cfg.target_margin * (self.high - self.low)
         return np.maximum(lo - margin, self.low), np.minimum(hi + margin, self.high)
 
-    def _next_target(self) -> np.ndarray:
+    def _next_target(self) -> tuple[np.ndarray, int]:
+        """The next random target's feature and its slot in the batch the forest's index prefetched."""
         if not len(self._targets):
             self._refill_targets()
+            self.forest.prefetch(self._targets)
+            self._slot = 0
         t, self._targets = self._targets[0], self._targets[1:]
-        return t
+        self._slot += 1
+        return t, self._slot - 1
 
     def _add_root(self) -> int:
         seed = int(self.rng.integers(0, self.reset_seed_limit))
@@ -124,7 +129,12 @@ class Explorer:
 
     # -- Algorithm 1 ---------------------------------------------------------------------------
     def _start_rollout(self) -> list[int]:
-        node = self.forest.nearest(self._next_target(), self.rng if self.cfg.tie_break == "random" else None)
+        target, slot = self._next_target()
+        rng = self.rng if self.cfg.tie_break == "random" else None
+        if self.forest.index is None:
+            node = self.forest.nearest(target, rng)
+        else:  # the index answers from the candidates it prefetched for this slot of the target batch
+            node = self.forest.nearest(target, rng, slot)
         if node < 0:  # every node exhausted: the forest needs a fresh root
             self.extra_roots += 1
             node = self._add_root()
@@ -162,16 +172,13 @@ class Explorer:
         made = 0
         active = self._active
         while made < n:
-            while len(active) < B:
-                if active:  # distinct start nodes: hide the ones already being expanded
-                    hidden = [r[0] for r in active]
-                    saved = forest.key[hidden].copy()
-                    forest.key[hidden] = 0.0
-                    forest.key[hidden, -1] = -guidance.INVALID_BIAS
+            if len(active) < B:  # distinct start nodes: hide the ones already being expanded
+                forest.hide([r[0] for r in active])
+                while len(active) < B:
                     active.append(self._start_rollout())
-                    forest.key[hidden] = saved
-                else:
-                    active.append(self._start_rollout())
+                    if len(active) < B:
+                        forest.hide([active[-1][0]])
+                forest.unhide()
             budget = n - made
             if self._batched and min(len(active), budget) > 1:
                 made += self._lockstep(active, budget)
@@ -265,6 +272,8 @@ class Explorer:
         self.rng.bit_generator.state = state["rng"]
         self._active = [list(r) for r in state["active"]]
         self._targets = state["targets"]
+        self.forest.prefetch(self._targets)
+        self._slot = 0
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])

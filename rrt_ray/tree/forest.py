@@ -10,17 +10,21 @@ from __future__ import annotations
 import numpy as np
 
 from rrt_ray.tree import guidance
+from rrt_ray.tree.index import KDTreeIndex
 from rrt_ray.types import Transitions
 
+SEARCHES = ("exact", "kdtree")
 _GROWN = ("state", "obs", "probs", "key", "parent", "action", "reward", "terminated", "truncated",
           "elapsed", "depth", "tried", "version", "root")
 
 
 class Forest:
     def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024,
-                 score_dtype: str = "float32", id_base: int = 0):
+                 score_dtype: str = "float32", id_base: int = 0, search: str = "exact"):
         if metric not in guidance.METRICS:
             raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(guidance.METRICS)}")
+        if search not in SEARCHES:
+            raise ValueError(f"tree.search={search!r}: allowed {', '.join(SEARCHES)}")
         self.metric = metric
         self.id_base = int(id_base)  # node ids in exported transitions: id_base + node index
         self.n_actions = n_actions
@@ -46,9 +50,14 @@ class Forest:
         self.n_roots = 0
         self._query = np.zeros(self.feat_dim + 1, self.key.dtype)
         self._query[-1] = 1.0
+        self._hidden: list[tuple[np.ndarray, np.ndarray]] = []  # (nodes, their saved key rows) while hidden
         self.searches = 0
         self.tied_searches = 0  # searches whose best score was shared by several valid nodes
         self.tie_size_sum = 0
+        # exact: one scan of every key per search (the reference); kdtree: the same answer, sublinear (index.py)
+        self.search = search
+        self.index = KDTreeIndex(feat_dim=self.feat_dim, cosine=metric in guidance.COSINE) \
+            if search == "kdtree" else None
 
     # -- growth ------------------------------------------------------------------------------
     @property
@@ -156,19 +165,60 @@ class Forest:
         return idx
 
     # -- search ------------------------------------------------------------------------------
-    def valid_mask(self) -> np.ndarray:
-        n = self.n_nodes
-        return ~(self.terminated[:n] | self.truncated[:n] | self.tried[:n].all(axis=1))
+    def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        stop = self.n_nodes if stop is None else stop
+        s = slice(start, stop)
+        return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1))
 
-    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None) -> int:
+    def hide(self, nodes) -> None:
+        """Make valid nodes lose every search until `unhide` (the lockstep path's rollouts in progress)."""
+        nodes = np.asarray(nodes, np.int64)
+        if nodes.size:
+            self._hidden.append((nodes, self.key[nodes].copy()))
+            self.key[nodes] = 0.0
+            self.key[nodes, -1] = -guidance.INVALID_BIAS
+
+    def unhide(self) -> None:
+        while self._hidden:
+            nodes, saved = self._hidden.pop()
+            self.key[nodes] = saved
+
+    def search_features(self, ids: np.ndarray) -> np.ndarray:
+        """The nodes' search features (float64), hidden ones included as they are when not hidden."""
+        pts = self.key[ids, :-1].astype(np.float64)
+        for nodes, saved in self._hidden:
+            pos = np.searchsorted(ids, nodes)
+            hit = (pos < len(ids)) & (ids[np.minimum(pos, len(ids) - 1)] == nodes)
+            pts[pos[hit]] = saved[hit, :-1]
+        return pts
+
+    def prefetch(self, targets: np.ndarray) -> None:
+        """The next searches are for these targets in order (slots 0, 1, ...): the index asks for all at once."""
+        if self.index is not None:
+            self.index.prefetch(targets)
+
+    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None,
+                slot: int | None = None) -> int:
         """Index of the valid node that maximises the metric's score against the target, or -1.
 
         Equal best scores are broken uniformly at random with `rng` (argmax alone would take the
         oldest node, and saturated features tie often: the forest then grows oldest-node-first).
+        `slot`: the target's position in the batch given to `prefetch` (the kdtree search uses it).
         """
         q = self._query
         q[:-1] = target_feature
         q[:-1] *= self.scale
+        if self.index is not None:
+            best, tied = self.index.nearest(self, q, target_feature, slot)
+            if best is None:
+                return -1
+            self.searches += 1
+            i = int(tied[0])  # the lowest index: argmax's pick
+            if rng is not None and tied.size > 1:
+                self.tied_searches += 1
+                self.tie_size_sum += tied.size
+                i = int(tied[rng.integers(tied.size)])
+            return i
         scores = self.key[: self.n_nodes] @ q
         i = int(scores.argmax())
         best = scores[i]
@@ -196,6 +246,8 @@ class Forest:
         invalid = ~self.valid_mask()
         self.key[:n][invalid] = 0.0
         self.key[:n, -1][invalid] = -guidance.INVALID_BIAS
+        if self.index is not None:
+            self.index.reset()
 
     # -- export ------------------------------------------------------------------------------
     def transitions(self, start: int = 0, stop: int | None = None) -> Transitions:
@@ -241,7 +293,9 @@ class Forest:
         }
 
     def nbytes(self) -> int:
-        return sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN)
+        """Bytes of the node arrays (the first n_nodes rows) and of the search index, if any."""
+        arrays = sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN)
+        return arrays + (self.index.nbytes() if self.index is not None else 0)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         d = {name: getattr(self, name)[: self.n_nodes].copy() for name in _GROWN}
@@ -259,3 +313,5 @@ class Forest:
         self.n_nodes, self.n_roots = n, int(d["n_roots"])
         if "search_counts" in d:
             self.searches, self.tied_searches, self.tie_size_sum = (int(v) for v in d["search_counts"])
+        if self.index is not None:
+            self.index.reset()
