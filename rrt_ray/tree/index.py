@@ -32,15 +32,17 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+_EPS = {"f": float(np.finfo(np.float32).eps), "d": float(np.finfo(np.float64).eps)}
 INVALID = -1e29  # key[:, -1] at or below this: an invalid (or hidden) node
 K0 = 16  # points asked of each block per search
 
 
 class _Block:
-    __slots__ = ("start", "stop", "level", "tree", "ids", "cand", "cand_d2", "cand_lo")
+    __slots__ = ("start", "stop", "level", "tree", "ids", "norms", "cand", "cand_d2", "cand_lo")
 
-    def __init__(self, start, stop, level, tree, ids):
+    def __init__(self, start, stop, level, tree, ids, norms):
         self.start, self.stop, self.level, self.tree, self.ids = start, stop, level, tree, ids
+        self.norms = norms  # (smallest, largest) |f| in the block
         self.cand = self.cand_d2 = None  # prefetched (targets, k) node ids and squared distances
         self.cand_lo = 0  # first target slot the prefetch covers
 
@@ -50,7 +52,7 @@ class _Block:
 
 
 class KDTreeIndex:
-    def __init__(self, *, feat_dim: int, cosine: bool, tail: int = 4096, leafsize: int = 16):
+    def __init__(self, *, feat_dim: int, cosine: bool, tail: int = 2048, leafsize: int = 16):
         self.feat_dim = feat_dim
         self.cosine = cosine
         self.tail = int(tail)
@@ -60,12 +62,17 @@ class KDTreeIndex:
         self._targets: np.ndarray | None = None  # the prefetched batch (float64)
         self.rebuilt_nodes = 0  # nodes (re)inserted into trees, for the benchmark
         self.requeries = 0  # block queries beyond the prefetched k (incomplete blocks)
+        self.exact32 = 0  # searches settled by the scan's own float32 scores (the scan's answer exactly)
+        self.exact64 = 0  # searches settled by float64 distances (float32 scores tied or too close to tell)
+        self._tail_buf = np.zeros((2 * self.tail, feat_dim))  # the tail's float64 search points
+        self._tail_from = self._tail_upto = 0
 
     # -- maintenance ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget every block (after a re-embedding or a restore): rebuilt at the next search."""
         self.blocks = []
         self.built = 0
+        self._tail_from = self._tail_upto = -1  # the tail's points are stale too
 
     def _build(self, forest, start: int, stop: int, level: int) -> _Block:
         # the forest's own validity (never the key: the lockstep path hides live nodes in it for a while);
@@ -73,9 +80,13 @@ class KDTreeIndex:
         valid = forest.valid_mask(start, stop)
         ids = (start + np.flatnonzero(valid)).astype(np.int32)
         pts = forest.search_features(ids)
+        norm = np.sqrt((pts * pts).sum(1))
+        norms = (float(norm.min()), float(norm.max())) if len(ids) else (1.0, 1.0)
+        if self.cosine:  # unit vectors in float64: the angle (features are unit only to their dtype's rounding)
+            pts /= norm[:, None]
         tree = cKDTree(pts, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False) if len(ids) else None
         self.rebuilt_nodes += len(ids)
-        block = _Block(start, stop, level, tree, ids)
+        block = _Block(start, stop, level, tree, ids, norms)
         if self._targets is not None:
             self._prefetch_block(block, self._slot)
         return block
@@ -102,13 +113,13 @@ class KDTreeIndex:
             total += b.ids.nbytes
             if b.tree is not None:
                 total += b.tree.data.nbytes + b.tree.indices.nbytes
-                total += b.tree.size * (72 + 16 * self.feat_dim)  # ckdtreenode + its bounding box
+                total += b.tree.size * (72 + 16 * b.tree.m)  # ckdtreenode + its bounding box
         return total
 
     # -- prefetch ------------------------------------------------------------------------------
     def prefetch(self, targets: np.ndarray) -> None:
         """The next searches are for these targets, in order (slot 0, 1, ...)."""
-        self._targets = np.asarray(targets, np.float64)
+        self._targets = self._point(np.asarray(targets, np.float64))
         self._slot = 0
         for b in self.blocks:
             self._prefetch_block(b, 0)
@@ -121,7 +132,45 @@ class KDTreeIndex:
         d, j = b.tree.query(self._targets[lo:], k=k)
         if k == 1:
             d, j = d[:, None], j[:, None]
-        b.cand, b.cand_d2, b.cand_lo = b.ids[j], d * d, lo
+        b.cand, b.cand_d2, b.cand_lo = j, d * d, lo
+
+    def _point(self, t: np.ndarray) -> np.ndarray:
+        """A target (or rows of targets) as a query point of the trees: the unit vector for the cosine metrics."""
+        if not self.cosine:
+            return t
+        return t / np.sqrt((t * t).sum(-1, keepdims=True))
+
+    def _tail_points(self, forest) -> np.ndarray:
+        """Search features of the tail nodes [built, n) in float64 (unit vectors for cosine), kept incrementally."""
+        n = forest.n_nodes
+        if self._tail_from != self.built:
+            self._tail_from, self._tail_upto = self.built, self.built
+        if self._tail_upto < n:
+            lo = self._tail_upto - self.built
+            need = n - self.built
+            if need > len(self._tail_buf):
+                grown = np.zeros((max(need, 2 * len(self._tail_buf)), self.feat_dim))
+                grown[:lo] = self._tail_buf[:lo]
+                self._tail_buf = grown
+            pts = forest.search_features(np.arange(self._tail_upto, n))  # hidden nodes as they are unhidden
+            if self.cosine:
+                norm = np.sqrt((pts * pts).sum(1))
+                pts /= np.where(norm > 0, norm, 1.0)[:, None]
+            self._tail_buf[lo:need] = pts
+            self._tail_upto = n
+        return self._tail_buf[: n - self.built]
+
+    def _reach(self, b: _Block, best: float, tt: float, eps: float) -> float:
+        """Squared tree distance within which every point of block b with scan score >= best lies.
+
+        cosine: score = |f| |t| (1 - d^2 / 2) for unit-vector distance d, so d^2 <= 2 - 2 best / (|f| |t|),
+        largest at the block's largest |f| (smallest when best < 0). Euclidean: score = |t|^2 - d^2.
+        eps: the scores' rounding (the key's dtype); the slack also covers the float32-rounded |f|^2 bias."""
+        lo, hi = b.norms
+        if self.cosine:
+            norm = hi if best >= 0 else lo
+            return 2.0 - 2.0 * best / (norm * np.sqrt(tt)) + 64 * eps
+        return tt - best + 32 * eps * (1.0 + tt + hi * hi)
 
     # -- search --------------------------------------------------------------------------------
     def nearest(self, forest, query: np.ndarray, target: np.ndarray, slot: int | None):
@@ -134,44 +183,68 @@ class KDTreeIndex:
         self.update(forest)
         key, n = forest.key, forest.n_nodes
         t = np.asarray(target, np.float64)
+        tp = self._point(t)
         tt = float(t @ t)
-        slack = 1e-5 * (1.0 + tt)
-        parts, d2s, blocks, ks = [], [], [], []
+        eps = _EPS[key.dtype.char]  # rounding of the scan's scores (and of the stored |f|^2 bias)
+        js, d2s, blocks = [], [], []  # per block with a tree: tree point indices and squared distances, ascending
         for b in self.blocks:
             if b.tree is None:
                 continue
-            if slot is not None and b.cand is not None and b.cand_lo <= slot:
-                parts.append(b.cand[slot - b.cand_lo])
+            if slot is not None and b.cand is not None and 0 <= slot - b.cand_lo < len(b.cand):
+                js.append(b.cand[slot - b.cand_lo])
                 d2s.append(b.cand_d2[slot - b.cand_lo])
             else:
-                c, d2 = self._query(b, t, min(K0, b.size))
-                parts.append(c)
+                j, d2 = self._query(b, tp, min(K0, b.size))
+                js.append(j)
                 d2s.append(d2)
             blocks.append(b)
-            ks.append(len(parts[-1]))
+        cand = np.concatenate([b.ids[j] for b, j in zip(blocks, js)]) if blocks else np.zeros(0, np.int32)
+        # 1. the scan's own scores (its dtype) over the candidates and the tail: its answer when they settle it
+        sc = key[cand] @ query
         tail = key[self.built:n] @ query
+        best = max(float(sc.max()) if len(sc) else -np.inf, float(tail.max()) if len(tail) else -np.inf)
+        if best > INVALID and all(len(j) == b.size or d2[-1] > self._reach(b, best, tt, eps)
+                                  for b, j, d2 in zip(blocks, js, d2s)):
+            self.exact32 += 1
+            tied = np.concatenate((cand[sc == best], self.built + np.flatnonzero(tail == best)))
+            return best, (tied if len(tied) == 1 else np.unique(tied))  # sorted, as flatnonzero gives them
+        # 2. otherwise float64: the scan's scores cannot tell the nearest nodes apart (saturated or clustered
+        #    features): rank by the exact metric (brute_force_nearest's); equal features still tie
+        return self._nearest64(forest, t, tp, blocks, js, d2s)
+
+    def _score64(self, pts: np.ndarray, valid: np.ndarray, t: np.ndarray, tp: np.ndarray) -> np.ndarray:
+        """The metric in float64 from tree-space points, -inf where not valid: the cosine of the angle
+        (unit points, as guidance.cosine), or 2 <f, t> - |f|^2 = |t|^2 - |f - t|^2."""
+        s = pts @ tp if self.cosine else 2.0 * (pts @ t) - (pts * pts).sum(1)
+        s[~valid] = -np.inf
+        return s
+
+    def _nearest64(self, forest, t, tp, blocks, js, d2s):
+        key, n = forest.key, forest.n_nodes
+        tt = float(t @ t)
+        tail = self._score64(self._tail_points(forest), key[self.built:n, -1] > INVALID, t, tp)
         while True:
-            cand = np.concatenate(parts) if parts else np.zeros(0, np.int64)
-            sc = key[cand] @ query
+            cand = np.concatenate([b.ids[j] for b, j in zip(blocks, js)]) if blocks else np.zeros(0, np.int32)
+            pts = np.concatenate([b.tree.data[j] for b, j in zip(blocks, js)]) if blocks else np.zeros((0, len(tp)))
+            sc = self._score64(pts, key[cand, -1] > INVALID, t, tp)
             best = max(float(sc.max()) if len(sc) else -np.inf, float(tail.max()) if len(tail) else -np.inf)
-            if best > INVALID:
-                reach = (2.0 * (1.0 - best) if self.cosine else tt - best) + slack
+            if self.cosine:  # unit vectors at cosine c lie at d^2 = 2 - 2c
+                edge = 2.0 - 2.0 * best + 1e-12
+                redo = [i for i, b in enumerate(blocks) if len(js[i]) < b.size and not d2s[i][-1] > edge]
             else:
-                reach = np.inf
-            redo = [i for i, b in enumerate(blocks)
-                    if ks[i] < b.size and not d2s[i][-1] > reach]  # unseen points could tie or beat
+                redo = [i for i, b in enumerate(blocks)
+                        if len(js[i]) < b.size and not d2s[i][-1] > self._reach(b, best, tt, 1e-14)]
             if not redo:
                 break
             for i in redo:
-                ks[i] = min(4 * ks[i], blocks[i].size)
-                parts[i], d2s[i] = self._query(blocks[i], t, ks[i])
-        if best <= INVALID:
+                js[i], d2s[i] = self._query(blocks[i], tp, min(4 * len(js[i]), blocks[i].size))
+        if best == -np.inf:
             return None, None
+        self.exact64 += 1
         tied = np.concatenate((cand[sc == best], self.built + np.flatnonzero(tail == best)))
-        return best, np.unique(tied)  # a node may appear once only: unique sorts, as flatnonzero would
+        return best, (tied if len(tied) == 1 else np.unique(tied))
 
     def _query(self, b: _Block, t: np.ndarray, k: int):
         self.requeries += 1
         d, j = b.tree.query(t, k=k)
-        d, j = np.atleast_1d(d), np.atleast_1d(j)
-        return b.ids[j], d * d
+        return np.atleast_1d(j), np.atleast_1d(d) ** 2

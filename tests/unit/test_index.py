@@ -34,17 +34,55 @@ def grow_pair(env_id, metric, batch, n=3000, tail=128, **tree):
     return out
 
 
-@pytest.mark.parametrize("metric", METRICS)
+@pytest.mark.parametrize("metric", ["cosine_log_softmax_q", "euclidean_q", "euclidean_state"])
 @pytest.mark.parametrize("batch", [1, 8])
-@pytest.mark.parametrize("env_id", ["MountainCar-v0", "CartPole-v1"])
+@pytest.mark.parametrize("env_id", ["MountainCar-v0", "CartPole-v1", "Acrobot-v1"])
 def test_kdtree_forest_equals_exact_forest(env_id, metric, batch):
-    exact, kd = grow_pair(env_id, metric, batch)
+    """float64 scores tell nodes apart: the kdtree forest is the exact scan's, node for node."""
+    exact, kd = grow_pair(env_id, metric, batch, score_dtype="float64")
     a, b = exact.forest, kd.forest
     n = a.n_nodes
     assert n == b.n_nodes and len(kd.forest.index.blocks) >= 2
     for name in ("parent", "action", "tried", "state", "key"):
         np.testing.assert_array_equal(getattr(a, name)[:n], getattr(b, name)[:n])
     assert (a.searches, a.tied_searches, a.tie_size_sum) == (b.searches, b.tied_searches, b.tie_size_sum)
+
+
+@pytest.mark.parametrize("batch", [1, 8])
+def test_kdtree_forest_equals_exact_forest_float32_euclidean_state(batch):
+    exact, kd = grow_pair("MountainCar-v0", "euclidean_state", batch)
+    n = exact.forest.n_nodes
+    np.testing.assert_array_equal(exact.forest.parent[:n], kd.forest.parent[:n])
+    np.testing.assert_array_equal(exact.forest.action[:n], kd.forest.action[:n])
+
+
+@pytest.mark.parametrize("env_id", ["MountainCar-v0", "CartPole-v1"])
+def test_kdtree_is_the_scan_or_the_float64_nearest(env_id):
+    """The paper's float32 softmax-Q cosine: where the float32 scores settle the search the index returns the
+    scan's tie set; where they cannot tell the nearest nodes apart, the float64 nearest (brute_force_nearest)."""
+    _, kd = grow_pair(env_id, "cosine_softmax_q", 8, n=4000)
+    f, idx = kd.forest, kd.forest.index
+    kd._refill_targets()
+    valid = f.valid_mask()
+    feats = f.key[: f.n_nodes, :-1].astype(np.float64)
+    agree = 0
+    for t in kd._targets[:300]:
+        q = f._query
+        q[:-1] = t
+        q[:-1] *= f.scale
+        scores = f.key[: f.n_nodes] @ q
+        scan = np.flatnonzero(scores == scores.max())
+        before = idx.exact32
+        _, got = idx.nearest(f, q.copy(), t, None)
+        if idx.exact32 > before:
+            np.testing.assert_array_equal(got, scan)
+        with np.errstate(invalid="ignore"):  # invalid rows are zero vectors
+            cos = guidance.cosine(feats, t.astype(np.float64)[None, :])
+        cos[~valid] = -np.inf
+        if idx.exact32 == before:
+            assert np.all(cos[got] == cos.max())
+        agree += scores[got[0]] == scores.max()
+    assert agree / 300 > 0.5  # recall against the float32 scan (it ties or mis-ranks at float32 resolution)
 
 
 def test_kdtree_ties_and_validity_against_brute_force(rng):
@@ -63,9 +101,8 @@ def test_kdtree_ties_and_validity_against_brute_force(rng):
         q[:-1] *= f.scale
         scores = f.key[: f.n_nodes] @ q
         tied = np.flatnonzero(scores == scores.max())
-        best, got = idx.nearest(f, q.copy(), t, None)
-        assert best == scores.max()
-        np.testing.assert_array_equal(got, tied)
+        _, got = idx.nearest(f, q.copy(), t, None)
+        np.testing.assert_array_equal(got, tied)  # equal features tie in float32 and in float64 alike
         ref = guidance.brute_force_nearest("euclidean_state", f.key[: f.n_nodes, :-1], f.valid_mask(), t)
         assert np.allclose(f.key[ref, :-1], f.key[tied[0], :-1])
 
@@ -80,7 +117,8 @@ def test_kdtree_search_is_validated():
 def test_kdtree_checkpoint_round_trip():
     _, kd = grow_pair("MountainCar-v0", "cosine_softmax_q", 4, n=1200)
     state = kd.get_state()
-    cfg = Config(env={"id": "MountainCar-v0"}, tree={"n_samples": 2400, "rollout_batch": 4, "search": "kdtree"})
+    cfg = Config(env={"id": "MountainCar-v0"}, tree={"n_samples": 2400, "rollout_batch": 4, "search": "kdtree",
+                                                   "metric": "cosine_softmax_q"})
     env = make_env(cfg.env)
     again = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=3, weights=random_weights(env.obs_dim, env.n_actions, seed=2))
     again.forest.index.tail = 128
