@@ -1,16 +1,26 @@
-"""Tree growth speed vs the floor measured in the same run.
+"""Tree growth speed vs the floor measured in the same run, up to forests of a million nodes.
 
 floor = one set-state + step of the env, plus one [256, 256] Q forward (numpy, batch 1) per sample:
-the work any implementation of Algorithm 1 must do. We print samples/s, the ratio to the floor,
-per-sample cost at N vs at 2k (a quadratic term would show here), and bytes per node.
+the work any implementation of Algorithm 1 must do. Per (env, search, rollout_batch, N) we print
+samples/s, the ratio to the floor, per-sample cost at N vs at the first N (a quadratic term would
+show here), the speed vs rollout_batch 1 at the same N, bytes per node (the node arrays plus the
+search index), and the growth of the process's resident memory per node (explorer built and grown). rollout_batch > 1 is the
+lockstep path: the envs' batched dynamics (`step_many`), one Q forward and one insert per step.
+
+`--searches exact kdtree` grows with the exact scan and with the k-d tree index (tree.search); the
+exact scan is skipped above `--exact-max` (its cost is O(N) per search). For the last kdtree forest
+of each env we print the recall against the exact scan (the scan's tie set, float32 as configured;
+and the float64 nearest) and the time of a weight sync (re-embedding every node + rebuilding the index).
 
     .venv/bin/python benchmarks/tree_growth.py [--sizes 2000 8000 50000] [--envs MountainCar-v0 Acrobot-v1]
+        [--batches 1 16] [--searches exact] [--exact-max 50000]
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import resource
 import time
 
 import numpy as np
@@ -20,6 +30,8 @@ from rrt_ray.config import Config
 from rrt_ray.envs import make_env
 from rrt_ray.explorer import Explorer
 from rrt_ray.learner import NumpyQ, QNetwork
+from rrt_ray.learner.threads import blas_pinned
+from rrt_ray.tree import guidance
 
 
 def floor_us(env, q: NumpyQ, n: int = 3000) -> float:
@@ -27,19 +39,64 @@ def floor_us(env, q: NumpyQ, n: int = 3000) -> float:
     state, _ = env.reset(0)
     elapsed = 0
     t = time.perf_counter()
-    for _ in range(n):
-        res = env.step_from(state, elapsed, int(rng.integers(env.n_actions)))
-        q(res.obs[None])
-        state, elapsed = (res.state, elapsed + 1) if not (res.terminated or res.truncated) else (env.reset(0)[0], 0)
+    with blas_pinned():
+        for _ in range(n):
+            res = env.step_from(state, elapsed, int(rng.integers(env.n_actions)))
+            q(res.obs[None])
+            state, elapsed = (res.state, elapsed + 1) if not (res.terminated or res.truncated) else (env.reset(0)[0], 0)
     return (time.perf_counter() - t) / n * 1e6
 
 
-def grow_us(env_id: str, n: int, batch: int, weights) -> tuple[float, float]:
-    cfg = Config(env={"id": env_id}, tree={"n_samples": n, "rollout_batch": batch})
+def rss() -> int:
+    """Resident bytes of this process now (Linux /proc/self/statm)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+
+
+def grow(env_id: str, n: int, batch: int, search: str, weights):
+    cfg = Config(env={"id": env_id}, tree={"n_samples": n, "rollout_batch": batch, "search": search})
+    rss0 = rss()
     ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=0, weights=weights)
     t = time.perf_counter()
     ex.grow(n)
-    return (time.perf_counter() - t) / n * 1e6, ex.forest.nbytes() / ex.forest.n_nodes
+    per = (time.perf_counter() - t) / n * 1e6
+    return ex, per, ex.forest.nbytes() / ex.forest.n_nodes, (rss() - rss0) / ex.forest.n_nodes
+
+
+def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
+    """Share of searches whose pick is in the exact scan's tie set; share that is the float64 nearest."""
+    f = ex.forest
+    ex._refill_targets()
+    valid = f.valid_mask()
+    feats = f.key[: f.n_nodes, :-1].astype(np.float64)
+    scan_hits = f64_hits = 0
+    targets = ex._targets[:n_targets]
+    for t in targets:
+        q = f._query
+        q[:-1] = t
+        q[:-1] *= f.scale
+        scores = f.key[: f.n_nodes] @ q
+        _, got = f.index.nearest(f, q.copy(), t, None)
+        pick = got[0]
+        scan_hits += scores[pick] == scores.max()
+        t64 = t.astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = guidance.cosine(feats, t64[None]) if f.metric in guidance.COSINE else -((feats - t64) ** 2).sum(1)
+        m[~valid] = -np.inf
+        f64_hits += m[pick] == m.max()
+    return scan_hits / len(targets), f64_hits / len(targets)
+
+
+def reembed_s(ex: Explorer, obs_dim: int, n_actions: int) -> tuple[float, float]:
+    """(seconds of set_weights: one forward over every node + re-keying, seconds of the index rebuild)."""
+    weights = QNetwork(obs_dim, n_actions, [256, 256]).get_weights()
+    t = time.perf_counter()
+    ex.set_weights(ex.version + 1, weights)
+    forward = time.perf_counter() - t
+    t = time.perf_counter()
+    if ex.forest.index is not None:
+        ex.forest.index.update(ex.forest)
+    return forward, time.perf_counter() - t
 
 
 def main() -> None:
@@ -47,23 +104,49 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[2000, 8000, 50000])
     ap.add_argument("--envs", nargs="+", default=["MountainCar-v0", "Acrobot-v1"])
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 16], help="tree.rollout_batch values (1 = exact Algorithm 1)")
+    ap.add_argument("--searches", nargs="+", default=["exact"], choices=["exact", "kdtree"])
+    ap.add_argument("--exact-max", type=int, default=50_000, help="largest N grown with the exact scan")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    print(f"# tree growth, 1 thread, {platform.processor() or platform.machine()}, python {platform.python_version()}")
-    print("| env | rollout_batch | N | samples/s | floor samples/s | time / floor | cost per sample vs N=first | bytes/node |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"# tree growth, 1 thread, {platform.processor() or platform.machine()}, python {platform.python_version()}; "
+          f"tree.metric cosine_softmax_q, random [256, 256] guide, K = 5")
+    print("| env | search | rollout_batch | N | samples/s | floor samples/s | time / floor | cost per sample vs N=first "
+          "| speed vs rollout_batch 1 | bytes/node (arrays + index) | RSS growth / node |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    notes = []
     for env_id in args.envs:
         env = make_env(Config(env={"id": env_id}).env)
         weights = QNetwork(env.obs_dim, env.n_actions, [256, 256]).get_weights()
         q = NumpyQ(weights)
-        for batch in args.batches:
-            first = None
-            for n in args.sizes:
-                floor = floor_us(env, q)  # re-measured beside each size: noise on a shared machine cancels
-                per, nbytes = grow_us(env_id, n, batch, weights)
-                first = first or per
-                print(f"| {env_id} | {batch} | {n} | {1e6 / per:,.0f} | {1e6 / floor:,.0f} | {per / floor:.2f} | "
-                      f"{per / first:.2f} | {nbytes:.0f} |", flush=True)
+        for search in args.searches:
+            sizes = [n for n in args.sizes if search != "exact" or n <= args.exact_max]
+            base: dict[int, float] = {}
+            last = None
+            for batch in args.batches:
+                first = None
+                for n in sizes:
+                    floor = floor_us(env, q)  # re-measured beside each size: noise on a shared machine cancels
+                    ex, per, nbytes, rss = grow(env_id, n, batch, search, weights)
+                    first = first or per
+                    if batch == args.batches[0]:
+                        base[n] = per
+                    vs1 = f"{base[n] / per:.2f}" if args.batches[0] == 1 and n in base else ""
+                    print(f"| {env_id} | {search} | {batch} | {n:,} | {1e6 / per:,.0f} | {1e6 / floor:,.0f} | "
+                          f"{per / floor:.2f} | {per / first:.2f} | {vs1} | {nbytes:.0f} | {rss:.0f} |", flush=True)
+                    if search == "kdtree":
+                        last = ex
+                    else:
+                        del ex
+            if last is not None:
+                r_scan, r64 = recall(last)
+                fwd, rebuild = reembed_s(last, env.obs_dim, env.n_actions)
+                idx = last.forest.index
+                notes.append(f"{env_id} kdtree, N={last.forest.n_nodes:,}: recall vs the exact float32 scan {r_scan:.3f}, "
+                             f"float64-nearest {r64:.3f}; searches settled by the scan's scores {idx.exact32:,}, by float64 "
+                             f"{idx.exact64:,}; weight sync: re-embed {fwd:.2f} s + index rebuild {rebuild:.2f} s")
+                del last
+    for line in notes:
+        print("#", line)
 
 
 if __name__ == "__main__":

@@ -182,6 +182,10 @@ class KDTreeIndex:
             self._slot = slot
         self.update(forest)
         key, n = forest.key, forest.n_nodes
+        if not self.blocks:  # the forest is all tail: the scan itself
+            scores = key[:n] @ query
+            best = scores.max()
+            return (None, None) if best <= INVALID else (best, np.flatnonzero(scores == best))
         t = np.asarray(target, np.float64)
         tp = self._point(t)
         tt = float(t @ t)
