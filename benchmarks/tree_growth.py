@@ -3,7 +3,7 @@
 floor = one set-state + step of the env, plus one [256, 256] Q forward (numpy, batch 1) per sample:
 the work any implementation of Algorithm 1 must do. Per (env, search, rollout_batch, N) we print
 samples/s, the ratio to the floor, per-sample cost at N vs at the first N (a quadratic term would
-show here), the speed vs rollout_batch 1 at the same N, bytes per node (the node arrays plus the
+show here), the speed vs the first rollout_batch (1) at the same N, measured right before it, bytes per node (the node arrays plus the
 search index), and the growth of the process's resident memory per node (explorer built and grown). rollout_batch > 1 is the
 lockstep path: the envs' batched dynamics (`step_many`), one Q forward and one insert per step.
 
@@ -64,7 +64,8 @@ def grow(env_id: str, n: int, batch: int, search: str, weights):
 
 
 def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
-    """Share of searches whose pick is in the exact scan's tie set; share that is the float64 nearest."""
+    """Share of searches whose pick is in the exact (float32) scan's tie set; share that is the float64 nearest
+    (within 1e-12: equal features scored in different orders)."""
     f = ex.forest
     ex._refill_targets()
     valid = f.valid_mask()
@@ -76,14 +77,15 @@ def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
         q[:-1] = t
         q[:-1] *= f.scale
         scores = f.key[: f.n_nodes] @ q
-        _, got = f.index.nearest(f, q.copy(), t, None)
-        pick = got[0]
+        got = []
+        f.index.nearest_many(f, t[None], None, lambda tied: got.append(tied) or int(tied[0]))
+        pick = got[0][0]
         scan_hits += scores[pick] == scores.max()
         t64 = t.astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             m = guidance.cosine(feats, t64[None]) if f.metric in guidance.COSINE else -((feats - t64) ** 2).sum(1)
         m[~valid] = -np.inf
-        f64_hits += m[pick] == m.max()
+        f64_hits += m[pick] >= m.max() - 1e-12 * (1 + abs(m.max()))
     return scan_hits / len(targets), f64_hits / len(targets)
 
 
@@ -111,7 +113,7 @@ def main() -> None:
     print(f"# tree growth, 1 thread, {platform.processor() or platform.machine()}, python {platform.python_version()}; "
           f"tree.metric cosine_softmax_q, random [256, 256] guide, K = 5")
     print("| env | search | rollout_batch | N | samples/s | floor samples/s | time / floor | cost per sample vs N=first "
-          "| speed vs rollout_batch 1 | bytes/node (arrays + index) | RSS growth / node |")
+          "| speed vs the first rollout_batch | bytes/node (arrays + index) | RSS growth / node |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     notes = []
     for env_id in args.envs:
@@ -120,30 +122,28 @@ def main() -> None:
         q = NumpyQ(weights)
         for search in args.searches:
             sizes = [n for n in args.sizes if search != "exact" or n <= args.exact_max]
-            base: dict[int, float] = {}
+            first: dict[int, float] = {}
             last = None
-            for batch in args.batches:
-                first = None
-                for n in sizes:
-                    floor = floor_us(env, q)  # re-measured beside each size: noise on a shared machine cancels
-                    ex, per, nbytes, rss = grow(env_id, n, batch, search, weights)
-                    first = first or per
-                    if batch == args.batches[0]:
-                        base[n] = per
-                    vs1 = f"{base[n] / per:.2f}" if args.batches[0] == 1 and n in base else ""
+            for n in sizes:  # every rollout_batch at one N back to back: their ratio sees the same load
+                floor = floor_us(env, q)  # re-measured beside each size: noise on a shared machine cancels
+                base = None
+                for batch in args.batches:
+                    ex, per, nbytes, rss_node = grow(env_id, n, batch, search, weights)
+                    first.setdefault(batch, per)
+                    base = base or per
                     print(f"| {env_id} | {search} | {batch} | {n:,} | {1e6 / per:,.0f} | {1e6 / floor:,.0f} | "
-                          f"{per / floor:.2f} | {per / first:.2f} | {vs1} | {nbytes:.0f} | {rss:.0f} |", flush=True)
-                    if search == "kdtree":
+                          f"{per / floor:.2f} | {per / first[batch]:.2f} | {base / per:.2f} | {nbytes:.0f} | "
+                          f"{rss_node:.0f} |", flush=True)
+                    if search == "kdtree" and n == sizes[-1] and batch == args.batches[-1]:
                         last = ex
-                    else:
-                        del ex
+                    del ex
             if last is not None:
                 r_scan, r64 = recall(last)
                 fwd, rebuild = reembed_s(last, env.obs_dim, env.n_actions)
                 idx = last.forest.index
                 notes.append(f"{env_id} kdtree, N={last.forest.n_nodes:,}: recall vs the exact float32 scan {r_scan:.3f}, "
-                             f"float64-nearest {r64:.3f}; searches settled by the scan's scores {idx.exact32:,}, by float64 "
-                             f"{idx.exact64:,}; weight sync: re-embed {fwd:.2f} s + index rebuild {rebuild:.2f} s")
+                             f"float64-nearest {r64:.3f}; blocks {len(idx.blocks)}, block re-queries {idx.requeries:,}; "
+                             f"weight sync: re-embed {fwd:.2f} s + index rebuild {rebuild:.2f} s")
                 del last
     for line in notes:
         print("#", line)

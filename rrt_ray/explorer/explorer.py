@@ -140,6 +140,29 @@ class Explorer:
             node = self._add_root()
         return [node, self.cfg.rollout_k]
 
+    def _start_rollouts(self, m: int) -> None:
+        """tree.search = kdtree: start up to m rollouts with one batched search (`Forest.nearest_many`),
+        the same starts as m calls of `_start_rollout`; stops early where a target finds no valid node."""
+        if not len(self._targets):
+            self._refill_targets()
+            self.forest.prefetch(self._targets)
+            self._slot = 0
+        take = min(m, len(self._targets))
+        targets, self._targets = self._targets[:take], self._targets[take:]
+        slots = np.arange(self._slot, self._slot + take)
+        self._slot += take
+        rng = self.rng if self.cfg.tie_break == "random" else None
+        nodes = self.forest.nearest_many(targets, rng, slots)
+        for i, node in enumerate(nodes):
+            self._active.append([node, self.cfg.rollout_k])
+            if i < len(nodes) - 1 or len(nodes) < take:
+                self.forest.hide([node])
+        if len(nodes) < take:  # target len(nodes) found no valid node: it gets a fresh root, as in _start_rollout
+            self._targets = np.concatenate((targets[len(nodes) + 1:], self._targets))
+            self._slot = int(slots[len(nodes)]) + 1
+            self.extra_roots += 1
+            self._active.append([self._add_root(), self.cfg.rollout_k])
+
     def _pick_action(self, node: int) -> int:
         # sample an untried action from softmax(Q/tau), renormalised over the untried ones
         probs = self.forest.probs[node].tolist()
@@ -175,7 +198,10 @@ class Explorer:
             if len(active) < B:  # distinct start nodes: hide the ones already being expanded
                 forest.hide([r[0] for r in active])
                 while len(active) < B:
-                    active.append(self._start_rollout())
+                    if forest.index is not None and B - len(active) > 1:
+                        self._start_rollouts(B - len(active))
+                    else:
+                        active.append(self._start_rollout())
                     if len(active) < B:
                         forest.hide([active[-1][0]])
                 forest.unhide()

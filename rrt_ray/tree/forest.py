@@ -186,7 +186,9 @@ class Forest:
     def search_features(self, ids: np.ndarray) -> np.ndarray:
         """The nodes' search features (float64), hidden ones included as they are when not hidden."""
         pts = self.key[ids, :-1].astype(np.float64)
-        for nodes, saved in self._hidden:
+        if self._hidden and len(ids):
+            nodes = np.concatenate([h[0] for h in self._hidden])
+            saved = np.concatenate([h[1] for h in self._hidden])
             pos = np.searchsorted(ids, nodes)
             hit = (pos < len(ids)) & (ids[np.minimum(pos, len(ids) - 1)] == nodes)
             pts[pos[hit]] = saved[hit, :-1]
@@ -209,16 +211,8 @@ class Forest:
         q[:-1] = target_feature
         q[:-1] *= self.scale
         if self.index is not None:
-            best, tied = self.index.nearest(self, q, target_feature, slot)
-            if best is None:
-                return -1
-            self.searches += 1
-            i = int(tied[0])  # the lowest index: argmax's pick
-            if rng is not None and tied.size > 1:
-                self.tied_searches += 1
-                self.tie_size_sum += tied.size
-                i = int(tied[rng.integers(tied.size)])
-            return i
+            got = self.nearest_many(np.asarray(target_feature)[None], rng, None if slot is None else [slot])
+            return got[0] if got else -1
         scores = self.key[: self.n_nodes] @ q
         i = int(scores.argmax())
         best = scores[i]
@@ -232,6 +226,25 @@ class Forest:
                 self.tie_size_sum += tied.size
                 i = int(tied[rng.integers(tied.size)])
         return i
+
+    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, slots=None) -> list[int]:
+        """tree.search = kdtree: `nearest` for each target in turn, each excluding the nodes picked for the
+        targets before it (the lockstep path's distinct start nodes); stops before the first target that
+        has no valid node left (the caller adds a root), so the list may be shorter than the targets."""
+        picked: list[int] = []
+
+        def pick(tied: np.ndarray) -> int:
+            self.searches += 1
+            i = int(tied[0])  # the lowest index: argmax's pick
+            if rng is not None and tied.size > 1:
+                self.tied_searches += 1
+                self.tie_size_sum += tied.size
+                i = int(tied[rng.integers(tied.size)])
+            picked.append(i)
+            return i
+
+        self.index.nearest_many(self, targets, None if slots is None else np.asarray(slots), pick)
+        return picked
 
     def untried_probs(self, i: int) -> np.ndarray:
         p = self.probs[i] * ~self.tried[i]
