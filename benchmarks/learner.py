@@ -6,7 +6,7 @@ torch.from_numpy on the batch, max_a Q_target(s') TD targets, MSE, Adam, a hard 
 torch threads (the learner keeps what it is configured with). Timed in alternating rounds, so load
 from other processes lands on both; we print the median ms per update and bare / ours.
 
-    .venv/bin/python benchmarks/learner.py [--batches 1000 10000] [--updates 30] [--rounds 5]
+    .venv/bin/python benchmarks/learner.py [--batches 1000 10000] [--updates 30] [--rounds 5] [--threads N]
 """
 
 from __future__ import annotations
@@ -68,7 +68,10 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--updates", type=int, default=30, help="updates per timed round")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads for both (default: torch's)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     cfg = Config()
     print(f"# learner update, torch {torch.__version__}, {torch.get_num_threads()} torch threads, "
           f"{platform.processor() or platform.machine()}; [256, 256] relu MLP, MountainCar shapes")

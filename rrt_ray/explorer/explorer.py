@@ -20,6 +20,9 @@ from rrt_ray.tree import Forest, guidance
 from rrt_ray.types import Transitions
 
 
+REEMBED_CHUNK = 65536  # rows per Q forward when a weight sync re-embeds the forest
+
+
 class Explorer:
     def __init__(self, *, env_cfg, tree_cfg, seed, weights: Weights, version: int = 0,
                  activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
@@ -66,7 +69,9 @@ class Explorer:
         self.q = NumpyQ(weights, self.activation) if weights is not None else _ZeroQ(self.env.n_actions)
         self._targets = self._targets[:0]
         if self.forest.n_nodes:
-            q = self.q(self.forest.obs[: self.forest.n_nodes])
+            obs = self.forest.obs[: self.forest.n_nodes]
+            # in chunks: a million-node forest's [N, 256] activations would not stay in cache
+            q = np.concatenate([self.q(obs[i:i + REEMBED_CHUNK]) for i in range(0, len(obs), REEMBED_CHUNK)])
             probs = guidance.softmax(q, self.cfg.temperature)
             self.forest.reembed(probs, self._features(q, probs, self.forest.state[: self.forest.n_nodes]))
             self.reembeds += 1

@@ -203,9 +203,9 @@ class KDTreeIndex:
                 c, s = cand[r], sc[r]
                 best = max(float(s.max()), float(tr.max()) if len(tr) else -np.inf)
                 if not (full | (kth[r] > self._edge(best, tt))).all():
-                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked, slots is None)
+                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
             elif blocks:
-                c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked, True)
+                c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
             else:
                 c, s = np.zeros(0, np.int64), np.zeros(0)
                 best = float(tr.max()) if len(tr) else -np.inf
@@ -223,7 +223,7 @@ class KDTreeIndex:
                     rest[cand[r + 1:] == p] = -np.inf
         return m
 
-    def _complete(self, forest, blocks, t, tp, tt, tr, picked, fresh: bool):
+    def _complete(self, forest, blocks, t, tp, tt, tr, picked):
         """One search with direct block queries, k grown until every block is complete."""
         key = forest.key
         ks = [min(K0, b.size) for b in blocks]
