@@ -12,11 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrt_ray.envs import make_env
+from rrt_ray.envs import BatchedEnv, make_env
 from rrt_ray.explorer.ids import id_base
 from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.threads import blas_pinned
 from rrt_ray.tree import Forest, guidance
 from rrt_ray.types import Transitions
+
+
+REEMBED_CHUNK = 65536  # rows per Q forward when a weight sync re-embeds the forest
 
 
 class Explorer:
@@ -24,6 +28,8 @@ class Explorer:
                  activation: str = "relu", reset_seed_limit: int = 1_000_000, goal_on_termination: bool = True):
         self.env = make_env(env_cfg)
         self.cfg = tree_cfg
+        # rollout_batch > 1 steps its rollouts with the env's vectorised dynamics when it has them
+        self._batched = tree_cfg.rollout_batch > 1 and isinstance(self.env, BatchedEnv) and self.env.batched
         self.rng = np.random.default_rng(seed)
         self.reset_seed_limit = reset_seed_limit  # evaluation seeds start here; training resets stay below
         self.goal_on_termination = goal_on_termination
@@ -34,29 +40,38 @@ class Explorer:
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
                              capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
                              score_dtype=tree_cfg.score_dtype,
-                             id_base=id_base(seed))
+                             id_base=id_base(seed), search=tree_cfg.search)
         self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
+        self._slot = 0  # targets taken from the current batch
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
         self.env_steps = 0
         self.extra_roots = 0
         self.reembeds = 0
         self.reset_seeds: list[int] = []
-        self.set_weights(version, weights)
-        for _ in range(tree_cfg.n_roots):
-            self._add_root()
+        with blas_pinned():
+            self.set_weights(version, weights)
+            for _ in range(tree_cfg.n_roots):
+                self._add_root()
 
     # -- weights -------------------------------------------------------------------------------
     def set_weights(self, version: int, weights: Weights | None) -> None:
         """Adopt new Q weights and re-embed the whole forest in one batched forward pass.
 
         `weights=None` means no guide: Q = 0, a uniform rollout policy (for euclidean_state forests).
+        numpy's BLAS runs at one thread here and in grow() (`blas_pinned`).
         """
+        with blas_pinned():
+            self._set_weights(version, weights)
+
+    def _set_weights(self, version: int, weights: Weights | None) -> None:
         self.version = int(version)
         self.q = NumpyQ(weights, self.activation) if weights is not None else _ZeroQ(self.env.n_actions)
         self._targets = self._targets[:0]
         if self.forest.n_nodes:
-            q = self.q(self.forest.obs[: self.forest.n_nodes])
+            obs = self.forest.obs[: self.forest.n_nodes]
+            # in chunks: a million-node forest's [N, 256] activations would not stay in cache
+            q = np.concatenate([self.q(obs[i:i + REEMBED_CHUNK]) for i in range(0, len(obs), REEMBED_CHUNK)])
             probs = guidance.softmax(q, self.cfg.temperature)
             self.forest.reembed(probs, self._features(q, probs, self.forest.state[: self.forest.n_nodes]))
             self.reembeds += 1
@@ -100,11 +115,15 @@ class Explorer:
         margin = self.cfg.target_margin * (self.high - self.low)
         return np.maximum(lo - margin, self.low), np.minimum(hi + margin, self.high)
 
-    def _next_target(self) -> np.ndarray:
+    def _next_target(self) -> tuple[np.ndarray, int]:
+        """The next random target's feature and its slot in the batch the forest's index prefetched."""
         if not len(self._targets):
             self._refill_targets()
+            self.forest.prefetch(self._targets)
+            self._slot = 0
         t, self._targets = self._targets[0], self._targets[1:]
-        return t
+        self._slot += 1
+        return t, self._slot - 1
 
     def _add_root(self) -> int:
         seed = int(self.rng.integers(0, self.reset_seed_limit))
@@ -115,11 +134,39 @@ class Explorer:
 
     # -- Algorithm 1 ---------------------------------------------------------------------------
     def _start_rollout(self) -> list[int]:
-        node = self.forest.nearest(self._next_target(), self.rng if self.cfg.tie_break == "random" else None)
+        target, slot = self._next_target()
+        rng = self.rng if self.cfg.tie_break == "random" else None
+        if self.forest.index is None:
+            node = self.forest.nearest(target, rng)
+        else:  # the index answers from the candidates it prefetched for this slot of the target batch
+            node = self.forest.nearest(target, rng, slot)
         if node < 0:  # every node exhausted: the forest needs a fresh root
             self.extra_roots += 1
             node = self._add_root()
         return [node, self.cfg.rollout_k]
+
+    def _start_rollouts(self, m: int) -> None:
+        """tree.search = kdtree: start up to m rollouts with one batched search (`Forest.nearest_many`),
+        the same starts as m calls of `_start_rollout`; stops early where a target finds no valid node."""
+        if not len(self._targets):
+            self._refill_targets()
+            self.forest.prefetch(self._targets)
+            self._slot = 0
+        take = min(m, len(self._targets))
+        targets, self._targets = self._targets[:take], self._targets[take:]
+        slots = np.arange(self._slot, self._slot + take)
+        self._slot += take
+        rng = self.rng if self.cfg.tie_break == "random" else None
+        nodes = self.forest.nearest_many(targets, rng, slots)
+        for i, node in enumerate(nodes):
+            self._active.append([node, self.cfg.rollout_k])
+            if i < len(nodes) - 1 or len(nodes) < take:
+                self.forest.hide([node])
+        if len(nodes) < take:  # target len(nodes) found no valid node: it gets a fresh root, as in _start_rollout
+            self._targets = np.concatenate((targets[len(nodes) + 1:], self._targets))
+            self._slot = int(slots[len(nodes)]) + 1
+            self.extra_roots += 1
+            self._active.append([self._add_root(), self.cfg.rollout_k])
 
     def _pick_action(self, node: int) -> int:
         # sample an untried action from softmax(Q/tau), renormalised over the untried ones
@@ -144,22 +191,30 @@ class Explorer:
         from B distinct nearest nodes advance in lockstep so their children share one batched
         Q forward; each target's nearest search then misses the other B-1 rollouts' newest nodes.
         """
+        with blas_pinned():
+            return self._grow(n)
+
+    def _grow(self, n: int) -> Transitions:
         forest, env, B = self.forest, self.env, self.cfg.rollout_batch
         first = forest.n_nodes
         made = 0
         active = self._active
         while made < n:
-            while len(active) < B:
-                if active:  # distinct start nodes: hide the ones already being expanded
-                    hidden = [r[0] for r in active]
-                    saved = forest.key[hidden].copy()
-                    forest.key[hidden] = 0.0
-                    forest.key[hidden, -1] = -guidance.INVALID_BIAS
-                    active.append(self._start_rollout())
-                    forest.key[hidden] = saved
-                else:
-                    active.append(self._start_rollout())
+            if len(active) < B:  # distinct start nodes: hide the ones already being expanded
+                forest.hide([r[0] for r in active])
+                while len(active) < B:
+                    if forest.index is not None and B - len(active) > 1:
+                        self._start_rollouts(B - len(active))
+                    else:
+                        active.append(self._start_rollout())
+                    if len(active) < B:
+                        forest.hide([active[-1][0]])
+                forest.unhide()
             budget = n - made
+            if self._batched and min(len(active), budget) > 1:
+                made += self._lockstep(active, budget)
+                active[:] = [r for r in active if r[1] > 0]
+                continue
             results = []  # (rollout it advances or None, node, action, step result)
             for rollout in active[:budget]:
                 node = rollout[0]
@@ -197,6 +252,38 @@ class Explorer:
         self.env_steps += n
         return forest.transitions(first)
 
+    def _lockstep(self, active: list[list[int]], budget: int) -> int:
+        """One step of every active rollout (up to `budget` children) through the env's batched
+        dynamics (`step_many`), one Q forward and one vectorised forest insert; returns the children made.
+        The same children, in the same order, as the one-at-a-time path."""
+        forest = self.forest
+        movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
+        for rollout in active[:budget]:
+            node = rollout[0]
+            action = self._pick_action(node)
+            acts = [action]
+            if self.cfg.expand == "all":
+                acts += [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
+            for a in acts[: budget - len(nodes)]:
+                movers.append(rollout if a == action else None)
+                nodes.append(node)
+                actions.append(a)
+            if len(nodes) == budget:
+                break
+        nodes_a, actions_a = np.asarray(nodes, np.int64), np.asarray(actions, np.int64)
+        res = self.env.step_many(forest.state[nodes_a], forest.elapsed[nodes_a], actions_a)
+        q = self.q(res.obs)
+        probs = guidance.softmax(q, self.cfg.temperature)
+        feats = self._features(q, probs, res.state)
+        children = forest.add_children(nodes_a, actions_a, res.state, res.obs, res.reward, res.terminated,
+                                       res.truncated, probs, feats, self.version)
+        done = (res.terminated | res.truncated).tolist()
+        for rollout, child, end in zip(movers, children.tolist(), done):
+            if rollout is not None:
+                rollout[0] = child
+                rollout[1] = 0 if end else rollout[1] - 1
+        return len(nodes)
+
     def stats(self) -> dict[str, float]:
         s = self.forest.stats(self.goal_on_termination)
         s["tree/extra_roots"] = float(self.extra_roots)
@@ -216,6 +303,8 @@ class Explorer:
         self.rng.bit_generator.state = state["rng"]
         self._active = [list(r) for r in state["active"]]
         self._targets = state["targets"]
+        self.forest.prefetch(self._targets)
+        self._slot = 0
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])

@@ -1,0 +1,255 @@
+"""A sublinear nearest-node search for the forest (tree.search = kdtree): exact in float64.
+
+It returns what `guidance.brute_force_nearest` returns, with its ties: the valid node of highest
+float64 score, where the score is the cosine of the angle (cosine metrics) or 2 <f, t> - |f|^2 =
+|t|^2 - |f - t|^2 (Euclidean metrics), so in every metric the best node is the nearest point in a
+Euclidean space: unit vectors f / |f| for the cosine metrics, the features themselves otherwise.
+Equal best scores (equal features) tie and are broken by the caller (the forest's tie-break). With
+`tree.score_dtype: float64` this is the exact scan's answer for the Euclidean metrics and the
+log-softmax cosine (tested: identical forests); a float32 scan rounds scores that differ by less
+than ~1e-7 to the same value (or to the wrong order), and the index then gives the float64 nearest.
+
+Structure (Bentley-Saxe's logarithmic method over the forest's append-only node order):
+  blocks  static scipy cKDTrees over contiguous node ranges [start, stop), built over the nodes valid
+          at build time; two blocks of the same level merge into one of the next, so there are
+          O(log(N / T)) of them and each node is rebuilt O(log(N / T)) times
+  tail    the newest < 2T nodes [built, n), scored exactly (their float64 points kept incrementally)
+Nodes invalidated later stay in their block's tree and are filtered on the forest's key
+(`key[:, -1]`, the invalid bias; the lockstep path's hidden nodes are filtered the same way).
+A node once invalid never becomes valid again, so a block never misses a node that can still win.
+
+A search takes each block's k nearest points, keeps the valid ones, and scores them and the tail.
+A block is *complete* when its k-th point lies beyond the best score's distance (+ rounding slack:
+no unseen point can tie or beat it) or it has no more points; an incomplete block is asked again
+with 4k. Targets come in batches (the explorer draws tree.target_batch at once): `prefetch` asks every
+block for all of them in one call per block, so a search is a few array operations, and
+`nearest_many` answers the lockstep path's several rollout starts together.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+INVALID = -1e29  # key[:, -1] at or below this: an invalid (or hidden) node
+K0 = 16  # points asked of each block per search
+TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in different orders
+SLACK = 1e-12  # rounding of float64 scores and tree distances, relative to 1 + |t|^2 + |f|^2
+
+
+class _Block:
+    __slots__ = ("start", "stop", "level", "tree", "ids", "sq_max", "cand", "pts", "kth", "cand_lo")
+
+    def __init__(self, start, stop, level, tree, ids, sq_max):
+        self.start, self.stop, self.level, self.tree, self.ids = start, stop, level, tree, ids
+        self.sq_max = sq_max  # the largest |point|^2 in the block (rounding slack)
+        self.cand = self.pts = self.kth = None  # prefetched: node ids (m, k), points (m, k, d), k-th d^2 (m,)
+        self.cand_lo = 0  # first target slot the prefetch covers
+
+    @property
+    def size(self) -> int:
+        return len(self.ids)
+
+
+class KDTreeIndex:
+    def __init__(self, *, feat_dim: int, cosine: bool, tail: int = 2048, leafsize: int = 16):
+        self.feat_dim = feat_dim
+        self.cosine = cosine
+        self.tail = int(tail)
+        self.leafsize = leafsize
+        self.blocks: list[_Block] = []
+        self.built = 0  # nodes [0, built) are in blocks
+        self._targets: np.ndarray | None = None  # the prefetched batch, as tree points
+        self._slot = 0
+        self.rebuilt_nodes = 0  # nodes (re)inserted into trees, for the benchmark
+        self.requeries = 0  # block queries beyond the prefetched k (incomplete blocks)
+        self._tail_buf = np.zeros((256, feat_dim))  # the tail's float64 points (grown as needed)
+        self._tail_from = self._tail_upto = 0
+
+    # -- maintenance ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget every block (after a re-embedding or a restore): rebuilt at the next search."""
+        self.blocks = []
+        self.built = 0
+        self._tail_from = self._tail_upto = -1  # the tail's points are stale too
+
+    def _points(self, forest, ids: np.ndarray) -> np.ndarray:
+        pts = forest.search_features(ids)  # float64, hidden nodes as they are when not hidden
+        if self.cosine:
+            norm = np.sqrt((pts * pts).sum(1))
+            pts /= np.where(norm > 0, norm, 1.0)[:, None]
+        return pts
+
+    def _build(self, forest, start: int, stop: int, level: int) -> _Block:
+        ids = start + np.flatnonzero(forest.valid_mask(start, stop))  # true validity: never the hiding key
+        pts = self._points(forest, ids)
+        sq_max = float((pts * pts).sum(1).max()) if len(ids) else 0.0
+        tree = cKDTree(pts, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False) if len(ids) else None
+        self.rebuilt_nodes += len(ids)
+        block = _Block(start, stop, level, tree, ids, sq_max)
+        self._prefetch_block(block, self._slot)
+        return block
+
+    def update(self, forest) -> None:
+        """Move whole tails of T nodes into blocks, merging blocks of equal level."""
+        n = forest.n_nodes
+        if not self.blocks and self.built == 0 and n >= 2 * self.tail:  # a fresh (re)build: one big block
+            stop = n - n % self.tail
+            self.blocks.append(self._build(forest, 0, stop, int(np.log2(stop // self.tail))))
+            self.built = stop
+        while n - self.built >= 2 * self.tail:
+            self.blocks.append(self._build(forest, self.built, self.built + self.tail, 0))
+            self.built += self.tail
+            while len(self.blocks) >= 2 and self.blocks[-1].level == self.blocks[-2].level:
+                b, a = self.blocks.pop(), self.blocks.pop()
+                self.blocks.append(self._build(forest, a.start, b.stop, a.level + 1))
+
+    def nbytes(self) -> int:
+        """Bytes the index holds: per block its tree (points, indices, nodes with boxes) and node ids."""
+        total = self._tail_buf.nbytes
+        for b in self.blocks:
+            total += b.ids.nbytes
+            if b.tree is not None:
+                total += b.tree.data.nbytes + b.tree.indices.nbytes + b.tree.size * (72 + 16 * b.tree.m)
+        return total
+
+    # -- prefetch ------------------------------------------------------------------------------
+    def _point(self, t: np.ndarray) -> np.ndarray:
+        """Target feature(s) as tree points: unit vectors for the cosine metrics."""
+        t = np.asarray(t, np.float64)
+        return t / np.sqrt((t * t).sum(-1, keepdims=True)) if self.cosine else t
+
+    def prefetch(self, targets: np.ndarray) -> None:
+        """The next searches are for these targets, in order (slots 0, 1, ...)."""
+        self._targets = self._point(targets)
+        self._slot = 0
+        for b in self.blocks:
+            self._prefetch_block(b, 0)
+
+    def _prefetch_block(self, b: _Block, lo: int) -> None:
+        b.cand = None
+        if b.tree is None or self._targets is None or lo >= len(self._targets):
+            return
+        k = min(K0, b.size)
+        d, j = b.tree.query(self._targets[lo:], k=k)
+        j = j.reshape(len(j), k)
+        b.cand, b.pts, b.kth, b.cand_lo = b.ids[j], b.tree.data[j], d.reshape(len(d), k)[:, -1] ** 2, lo
+
+    def _tail_points(self, forest) -> np.ndarray:
+        n = forest.n_nodes
+        if self._tail_from != self.built:
+            self._tail_from = self._tail_upto = self.built
+        if self._tail_upto < n:
+            lo, need = self._tail_upto - self.built, n - self.built
+            if need > len(self._tail_buf):
+                grown = np.zeros((2 * need, self.feat_dim))
+                grown[:lo] = self._tail_buf[:lo]
+                self._tail_buf = grown
+            self._tail_buf[lo:need] = self._points(forest, np.arange(self._tail_upto, n))
+            self._tail_upto = n
+        return self._tail_buf[: n - self.built]
+
+    # -- search --------------------------------------------------------------------------------
+    def _scores(self, pts: np.ndarray, tp: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """float64 scores of points (..., d) against targets broadcast to them: cosine, or 2 <f, t> - |f|^2."""
+        if self.cosine:
+            return _dot(pts, tp)
+        return 2.0 * _dot(pts, t) - _dot(pts, pts)
+
+    def _tail_scores(self, tpts: np.ndarray, tp_all: np.ndarray, t_all: np.ndarray) -> np.ndarray:
+        """(m, tail) scores in one BLAS product per term (its order of operations differs from _dot's by
+        rounding only: ties are taken within TIE of the best score)."""
+        if self.cosine:
+            return tp_all @ tpts.T
+        return 2.0 * (t_all @ tpts.T) - (tpts * tpts).sum(1)
+
+    def _edge(self, best: float, tt: float) -> float:
+        """Squared tree distance within which every point scoring >= best lies."""
+        return (2.0 - 2.0 * best if self.cosine else tt - best) + SLACK * (1.0 + tt + self._sq_max)
+
+    def nearest_many(self, forest, targets: np.ndarray, slots: np.ndarray | None, pick) -> int:
+        """Search for each target in turn, each excluding the nodes picked for the ones before it.
+
+        pick(tied) -> node: the forest's tie-break over the sorted tie set. Returns how many targets were
+        answered: fewer than given when one has no valid node left (the caller adds a root for it)."""
+        if slots is not None:
+            self._slot = int(slots[0])
+        self.update(forest)
+        key, n, built = forest.key, forest.n_nodes, self.built
+        m = len(targets)
+        t_all = np.asarray(targets, np.float64)
+        tp_all = self._point(t_all)
+        tt_all = (t_all * t_all).sum(1)
+        blocks = [b for b in self.blocks if b.tree is not None]
+        self._sq_max = max([b.sq_max for b in blocks], default=0.0)
+        pre = slots is not None and all(b.cand is not None and b.cand_lo <= slots[0]
+                                        and slots[-1] - b.cand_lo < len(b.cand) for b in blocks)
+        if blocks and pre:
+            rows = [np.asarray(slots) - b.cand_lo for b in blocks]
+            cand = np.concatenate([b.cand[r] for b, r in zip(blocks, rows)], axis=1)  # (m, c)
+            pts = np.concatenate([b.pts[r] for b, r in zip(blocks, rows)], axis=1)  # (m, c, d)
+            kth = np.stack([b.kth[r] for b, r in zip(blocks, rows)], axis=1)  # (m, blocks)
+            sc = self._scores(pts, tp_all[:, None, :], t_all[:, None, :])
+            sc[key[cand, -1] <= INVALID] = -np.inf
+        tpts = self._tail_points(forest)
+        tail = self._tail_scores(tpts, tp_all, t_all)
+        tail[:, key[built:n, -1] <= INVALID] = -np.inf
+        full = np.array([K0 >= b.size for b in blocks], bool)
+        picked: list[int] = []
+        for r in range(m):
+            t, tp, tt = t_all[r], tp_all[r], float(tt_all[r])
+            tr = tail[r]
+            if blocks and pre:
+                c, s = cand[r], sc[r]
+                best = max(float(s.max()), float(tr.max()) if len(tr) else -np.inf)
+                if not (full | (kth[r] > self._edge(best, tt))).all():
+                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
+            elif blocks:
+                c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
+            else:
+                c, s = np.zeros(0, np.int64), np.zeros(0)
+                best = float(tr.max()) if len(tr) else -np.inf
+            if best == -np.inf:
+                return r
+            edge = best - TIE * (1.0 + abs(best))  # equal points scored by different routes: rounding apart
+            tied = np.concatenate((c[s >= edge], built + np.flatnonzero(tr >= edge)))
+            p = int(pick(tied if len(tied) == 1 else np.unique(tied)))
+            picked.append(p)
+            if r + 1 < m:  # the later targets of this batch must not start where this rollout started
+                if p >= built:
+                    tail[r + 1:, p - built] = -np.inf
+                elif blocks and pre:
+                    rest = sc[r + 1:]
+                    rest[cand[r + 1:] == p] = -np.inf
+        return m
+
+    def _complete(self, forest, blocks, t, tp, tt, tr, picked):
+        """One search with direct block queries, k grown until every block is complete."""
+        key = forest.key
+        ks = [min(K0, b.size) for b in blocks]
+        got = [self._query(b, tp, k) for b, k in zip(blocks, ks)]
+        while True:
+            c = np.concatenate([b.ids[j] for b, (j, _) in zip(blocks, got)])
+            s = self._scores(np.concatenate([b.tree.data[j] for b, (j, _) in zip(blocks, got)]), tp, t)
+            s[(key[c, -1] <= INVALID) | np.isin(c, picked)] = -np.inf
+            best = max(float(s.max()) if len(s) else -np.inf, float(tr.max()) if len(tr) else -np.inf)
+            edge = self._edge(best, tt)
+            redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][1][-1] > edge]
+            if not redo:
+                return c, s, best
+            for i in redo:
+                ks[i] = min(4 * ks[i], blocks[i].size)
+                got[i] = self._query(blocks[i], tp, ks[i])
+
+    def _query(self, b: _Block, tp: np.ndarray, k: int):
+        self.requeries += 1
+        d, j = b.tree.query(tp, k=k)
+        return np.atleast_1d(j), np.atleast_1d(d) ** 2
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """sum_i a[..., i] * b[..., i], left to right (no BLAS: its order depends on the shapes)."""
+    acc = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        acc = acc + a[..., i] * b[..., i]
+    return acc
