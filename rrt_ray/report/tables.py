@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from rrt_ray.config import ConfigError
+from rrt_ray.config import Config, ConfigError
 from rrt_ray.evaluation.results import selection_figures
 from rrt_ray.report.common import GRID, STATE_PLANES, ArmRun, _pct, _show
 
@@ -79,7 +79,8 @@ def find_run_dirs(root: Path) -> tuple[list[Path], list[Path]]:
 
 
 def load_run(run_dir: Path) -> list[ArmRun]:
-    config = _flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})
+    # a field an older run's config.yaml lacks takes today's default, so it does not split the groups
+    config = {**_defaults(), **_flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})}
     summary = json.loads((run_dir / "summary.json").read_text())
     evals = pd.read_csv(run_dir / "evaluations.csv") if (run_dir / "evaluations.csv").is_file() else pd.DataFrame(
         columns=["arm", "phase", "updates", "env_steps", "eval/return_mean"])
@@ -99,6 +100,10 @@ def load_run(run_dir: Path) -> list[ArmRun]:
                            _figures(fig, rows, threshold), rows, threshold,
                            buffer_stats(run_dir / "buffers" / f"{arm}.npz", env, goal)))
     return runs
+
+
+def _defaults() -> dict:
+    return _flatten(Config().model_dump(mode="json"))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:

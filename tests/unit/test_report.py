@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from rrt_ray.config import Config, ConfigError, EnvConfig, RunConfig, TreeConfig
 from rrt_ray.evaluation.results import CSV_COLUMNS
@@ -255,3 +256,14 @@ def test_older_summary_is_reselected_on_validation_or_left_blank(tmp_path):
     t = pd.read_csv(out / "report.csv")
     assert math.isnan(t["selected_mean"][0]) and t["n_solved"][0] == 0 and t["n_validated"][0] == 0
     assert "| rrt | 1 (1) | — (0/1 seeds with validation) | — | -130.0 | " in (out / "report.md").read_text()
+
+
+def test_an_older_config_without_a_newer_field_groups_with_its_default(tmp_path):
+    """A run written before a config field existed reads it as today's default, not as a group of its own."""
+    write_run(tmp_path / "old", 5, 0, arms=("rrt",))
+    write_run(tmp_path / "new", 5, 1, arms=("rrt",))
+    old = yaml.safe_load((tmp_path / "old" / "config.yaml").read_text())
+    del old["learner"]["divergence_limit"], old["network"]["input_norm"]
+    (tmp_path / "old" / "config.yaml").write_text(yaml.safe_dump(old))
+    t = pd.read_csv(report.main(tmp_path) / "report.csv")
+    assert list(t["arm"]) == ["rrt"] and t["n_seeds"][0] == 2  # one group over both seeds
