@@ -19,6 +19,8 @@ learner:
   target_update_every: 10
   loss: mse
   eval_every: 100
+  # the paper's learner over-extrapolates (Q past 1e6 on CartPole): reproduce it to the end, marked in the summary
+  on_divergence: warn
 guide:
   pool_size: 100000
 tree:
