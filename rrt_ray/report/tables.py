@@ -8,6 +8,7 @@ differs across the env's runs (seed and labels aside); each group's figures are 
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -102,7 +103,9 @@ def load_run(run_dir: Path) -> list[ArmRun]:
     return runs
 
 
+@functools.cache
 def _defaults() -> dict:
+    """Today's config defaults, flattened (computed once per process)."""
     return _flatten(Config().model_dump(mode="json"))
 
 

@@ -47,6 +47,12 @@ def load_buffer(run_dir: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
+def assert_same_buffers(full_dir: Path, resumed_dir: Path) -> None:
+    full, resumed = load_buffer(full_dir), load_buffer(resumed_dir)
+    for key in full:
+        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+
+
 def test_pack_round_trip_without_pickle(tmp_path):
     rng = np.random.default_rng(3)
     rng.random(5)
@@ -91,9 +97,7 @@ def test_resume_inline_gives_the_uninterrupted_buffer(tmp_path, capsys):
     assert (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()
     _, summary = run(cfg, None, resume=tmp_path / "cut")
     assert "resuming the online loop from its checkpoint at update 100" in capsys.readouterr().err
-    full, resumed = load_buffer(tmp_path / "full"), load_buffer(tmp_path / "cut")
-    for key in full:
-        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+    assert_same_buffers(tmp_path / "full", tmp_path / "cut")
     csv_full = (tmp_path / "full" / "evaluations.csv").read_text().splitlines()
     csv_cut = (tmp_path / "cut" / "evaluations.csv").read_text().splitlines()
     strip = lambda lines: [",".join(c for i, c in enumerate(l.split(",")) if i != 4) for l in lines]  # noqa: E731
@@ -134,9 +138,7 @@ def test_cli_resume_after_sigkill(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "resuming the online loop" in done.stderr
     run(cfg, tmp_path / "full")
-    full, resumed = load_buffer(tmp_path / "full"), load_buffer(out)
-    for key in full:
-        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+    assert_same_buffers(tmp_path / "full", out)
 
 
 TORN_DRIVER = """
@@ -185,6 +187,4 @@ def test_cli_resume_after_the_driver_dies_mid_checkpoint_write(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "resuming the online loop from its checkpoint at update 100" in done.stderr
     run(cfg, tmp_path / "full")
-    full, resumed = load_buffer(tmp_path / "full"), load_buffer(out)
-    for key in full:
-        np.testing.assert_array_equal(full[key], resumed[key], err_msg=key)
+    assert_same_buffers(tmp_path / "full", out)
