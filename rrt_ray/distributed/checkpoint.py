@@ -310,7 +310,7 @@ def restore_pool(pool, workers: list[dict], restarts: list[int]) -> None:
     """Each explorer back to its checkpointed forest and RNG (it already holds the published weights)."""
     slots = getattr(pool, "slots", [])
     before = [s.restarts for s in slots]
-    pool.call_each("set_state", workers)  # an actor that dies meanwhile is rebuilt and then restored
+    pool.restore(workers)
     for slot, k, b in zip(slots, restarts, before):
         # a later restart continues the deterministic seed sequence; deaths during the restore still count
         slot.restarts = int(k) + slot.restarts - b

@@ -67,9 +67,9 @@ class InlinePool:
     def call(self, method: str, *args):
         return [getattr(w, method)(*args) for w in self.workers]
 
-    def call_each(self, method: str, args: list) -> list:
-        """One argument per worker, e.g. restoring each one's checkpointed state."""
-        return [getattr(w, method)(a) for w, a in zip(self.workers, args)]
+    def restore(self, states: list[dict]) -> None:
+        for w, state in zip(self.workers, states):
+            w.set_state(state)
 
     def stats(self) -> list[dict]:
         return [w.stats() for w in self.workers]

@@ -3,7 +3,7 @@
 `RayPool` is what `pool.make_pool` returns when explorer.num_actors > 0:
     grow(n) -> Transitions        n split exactly over the live actors, each share one call
     set_weights(version, weights) one ray.put, the same ObjectRef to every actor
-    call / call_each / stats / close
+    call / restore / stats / close
     submit(i, n) / ready() / pending()   the online loop's async path (see arms/online.py)
 A dead actor is restarted by Ray (explorer.max_restarts); the driver then re-seeds it
 deterministically, re-syncs it to the current weights, and re-requests the chunk it lost, so
@@ -179,24 +179,33 @@ class RayPool:
             self.slots[i].handle.set_weights.remote(self.version, self.weights_ref)
 
     def call(self, method: str, *args) -> list:
-        return self._gather([(i, method, args) for i in self.live])
+        return [r for _, r in self._gather([(i, method, args) for i in self.live])]
 
-    def call_each(self, method: str, args: list) -> list:
-        return self._gather([(i, method, (a,)) for i, a in zip(self.live, args)])
+    def restore(self, states: list[dict]) -> None:
+        """Each live actor back to its checkpointed state (one that dies meanwhile is rebuilt, then restored).
+        Its stats are noted at once: a life that dies before its next grow returns still counts its forest."""
+        calls = [(i, "restore", (s,)) for i, s in zip(self.live, states)]
+        for i, stats in self._gather(calls, on_shell=True):
+            self._last_stats[i] = stats
 
-    def _gather(self, calls: list[tuple[int, str, tuple]]) -> list:
-        """Results of the calls, in order; one that meets a restarted actor is retried on its new life."""
-        refs = [self.slots[i].handle.call.remote(method, *args) for i, method, args in calls]  # all at once
+    def _gather(self, calls: list[tuple[int, str, tuple]], on_shell: bool = False) -> list[tuple[int, object]]:
+        """(slot, result) of the calls, in order; one that meets a restarted actor is retried on its new life,
+        one whose actor is dead for good is left out. `on_shell`: a method of the actor, not its collector."""
+        def send(i, method, args):
+            handle = self.slots[i].handle
+            return getattr(handle, method).remote(*args) if on_shell else handle.call.remote(method, *args)
+
+        refs = [send(*c) for c in calls]  # all at once
         out = []
         for (i, method, args), ref in zip(calls, refs):
             while True:
                 try:
-                    out.append(ray.get(ref))
+                    out.append((i, ray.get(ref)))
                     break
                 except (RayActorError, NotBuilt) as err:
                     if not self._recover(i, err):
                         break
-                    ref = self.slots[i].handle.call.remote(method, *args)
+                    ref = send(i, method, args)
         return out
 
     def stats(self) -> list[dict]:

@@ -52,6 +52,12 @@ class ExplorerShell:
     def call(self, method: str, *args):
         return getattr(self._worker, method)(*args)
 
+    def restore(self, state: dict) -> dict:
+        """Back to a checkpointed state; its stats come back from the same task, so the driver counts the
+        restored forest even if this life dies before its next grow returns."""
+        self._worker.set_state(state)
+        return self._worker.stats()
+
     def stats(self) -> dict:
         return self._worker.stats()
 

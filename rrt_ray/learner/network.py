@@ -17,9 +17,8 @@ def input_affine(low, high, obs_dim: int) -> tuple[np.ndarray, np.ndarray]:
     low = np.broadcast_to(np.asarray(low, np.float64), (obs_dim,))
     high = np.broadcast_to(np.asarray(high, np.float64), (obs_dim,))
     bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
-    offset = np.where(bounded, (low + high) / 2, 0.0)
-    scale = np.where(bounded, 2.0 / np.where(bounded, high - low, 1.0), 1.0)
-    return offset.astype(np.float32), scale.astype(np.float32)
+    low, high = np.where(bounded, low, -1.0), np.where(bounded, high, 1.0)  # no inf - inf on the way
+    return ((low + high) / 2).astype(np.float32), (2.0 / (high - low)).astype(np.float32)
 
 
 class QNetwork(nn.Module):

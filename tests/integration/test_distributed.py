@@ -163,9 +163,10 @@ def test_resume_distributed_keeps_the_totals(ray_local, tmp_path, capfd):
         assert len(z["action"]) == 1400
 
 
-def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypatch, capfd):
-    """Resume: explorer 0 dies just as it is handed its checkpointed forest. Its new life is rebuilt, restored,
-    and the run ends with the same totals, the death counted."""
+@pytest.mark.parametrize("when", ["during", "after"])
+def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypatch, capfd, when):
+    """Resume: explorer 0 dies as it is handed its checkpointed forest, or just after (before its next grow
+    returns). Its new life is rebuilt, and the run ends with the same totals, the death counted."""
     class Interrupt(Exception):
         pass
 
@@ -176,16 +177,18 @@ def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypat
     cfg = build_config({}, {**ONLINE, "learner.updates": 800, "learner.eval_every": 200})
     with pytest.raises(Interrupt):
         run(cfg, tmp_path / "run", on_row=stop)
-    call_each = ray_pool.RayPool.call_each
+    restore = ray_pool.RayPool.restore
     killed = []
 
-    def kill_then_call(self, method, args):
-        if method == "set_state" and not killed:
-            killed.append(True)
-            ray_local.kill(self.slots[0].handle, no_restart=False)  # Ray restarts it; the restore meets its death
-        return call_each(self, method, args)
+    def kill_and_restore(self, states):
+        if when == "after":
+            restore(self, states)
+        killed.append(True)
+        ray_local.kill(self.slots[0].handle, no_restart=False)  # Ray restarts it
+        if when == "during":
+            restore(self, states)
 
-    monkeypatch.setattr(ray_pool.RayPool, "call_each", kill_then_call)
+    monkeypatch.setattr(ray_pool.RayPool, "restore", kill_and_restore)
     capfd.readouterr()
     _, summary = run(cfg, None, resume=tmp_path / "run")
     err = capfd.readouterr().err
