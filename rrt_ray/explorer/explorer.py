@@ -169,20 +169,34 @@ class Explorer:
             self._active.append([self._add_root(), self.cfg.rollout_k])
 
     def _pick_action(self, node: int) -> int:
-        # sample an untried action from softmax(Q/tau), renormalised over the untried ones
+        # sample an untried action from softmax(Q/tau), renormalised over the untried ones: the first
+        # untried action whose running sum passes u ~ U(0, total) (the arithmetic of `_pick_actions`)
         probs = self.forest.probs[node].tolist()
         tried = self.forest.tried[node].tolist()
-        total = sum(p for p, t in zip(probs, tried) if not t)
+        total = 0.0
+        for p, t in zip(probs, tried):
+            if not t:
+                total += p
         u = self.rng.random() * total
-        last = 0
+        run, last = 0.0, 0
         for a, (p, t) in enumerate(zip(probs, tried)):
             if t:
                 continue
             last = a
-            u -= p
-            if u < 0.0:
+            run += p
+            if u < run:
                 return a
         return last  # rounding: the last untried action
+
+    def _pick_actions(self, nodes: np.ndarray) -> np.ndarray:
+        """`_pick_action` for several nodes with one draw of len(nodes) uniforms: the same actions, since a
+        tried action adds 0.0 to the running sums and the generator yields the same numbers either way."""
+        untried = ~self.forest.tried[nodes]
+        run = np.cumsum(self.forest.probs[nodes].astype(np.float64) * untried, axis=1)
+        u = self.rng.random(len(nodes)) * run[:, -1]
+        passed = (u[:, None] < run) & untried
+        last = untried.shape[1] - 1 - np.argmax(untried[:, ::-1], axis=1)
+        return np.where(passed.any(axis=1), np.argmax(passed, axis=1), last)
 
     def grow(self, n: int) -> Transitions:
         """Add exactly n transitions to the forest and return them.
@@ -257,20 +271,27 @@ class Explorer:
         dynamics (`step_many`), one Q forward and one vectorised forest insert; returns the children made.
         The same children, in the same order, as the one-at-a-time path."""
         forest = self.forest
+        starts = np.fromiter((r[0] for r in active[:budget]), np.int64)
+        if self.cfg.expand == "all":  # a rollout adds a child per untried action: fewer rollouts fit the budget
+            counts = (~forest.tried[starts]).sum(axis=1)
+            starts = starts[: int(np.searchsorted(np.cumsum(counts), budget, side="left")) + 1]
+        picks = self._pick_actions(starts).tolist()
+        if self.cfg.expand != "all":
+            movers, nodes, actions = active[: len(starts)], starts, np.asarray(picks, np.int64)
+            return self._step_children(movers, nodes, actions)
         movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
-        for rollout in active[:budget]:
-            node = rollout[0]
-            action = self._pick_action(node)
-            acts = [action]
-            if self.cfg.expand == "all":
-                acts += [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
+        for rollout, node, action in zip(active, starts.tolist(), picks):
+            acts = [action] + [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
             for a in acts[: budget - len(nodes)]:
                 movers.append(rollout if a == action else None)
                 nodes.append(node)
                 actions.append(a)
-            if len(nodes) == budget:
-                break
-        nodes_a, actions_a = np.asarray(nodes, np.int64), np.asarray(actions, np.int64)
+        return self._step_children(movers, np.asarray(nodes, np.int64), np.asarray(actions, np.int64))
+
+    def _step_children(self, movers: list, nodes_a: np.ndarray, actions_a: np.ndarray) -> int:
+        """Step every (node, action) through the batched dynamics, embed and insert the children, and move
+        each rollout in `movers` (None: a counterfactual child no rollout follows) to its child."""
+        forest = self.forest
         res = self.env.step_many(forest.state[nodes_a], forest.elapsed[nodes_a], actions_a)
         q = self.q(res.obs)
         probs = guidance.softmax(q, self.cfg.temperature)
@@ -282,7 +303,7 @@ class Explorer:
             if rollout is not None:
                 rollout[0] = child
                 rollout[1] = 0 if end else rollout[1] - 1
-        return len(nodes)
+        return len(nodes_a)
 
     def stats(self) -> dict[str, float]:
         s = self.forest.stats(self.goal_on_termination)

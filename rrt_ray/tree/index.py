@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 INVALID = -1e29  # key[:, -1] at or below this: an invalid (or hidden) node
 K0 = 16  # points asked of each block per search
+WINDOW = 128  # target slots a prefetch covers: candidates asked for long before their search go stale
 TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in different orders
 SLACK = 1e-12  # rounding of float64 scores and tree distances, relative to 1 + |t|^2 + |f|^2
 
@@ -65,12 +66,14 @@ class KDTreeIndex:
         self.requeries = 0  # block queries beyond the prefetched k (incomplete blocks)
         self._tail_buf = np.zeros((256, feat_dim))  # the tail's float64 points (grown as needed)
         self._tail_from = self._tail_upto = 0
+        self._merged: tuple | None = None  # the blocks' prefetch side by side, scored (see _merge)
 
     # -- maintenance ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget every block (after a re-embedding or a restore): rebuilt at the next search."""
         self.blocks = []
         self.built = 0
+        self._merged = None
         self._tail_from = self._tail_upto = -1  # the tail's points are stale too
 
     def _points(self, forest, ids: np.ndarray) -> np.ndarray:
@@ -88,6 +91,7 @@ class KDTreeIndex:
         self.rebuilt_nodes += len(ids)
         block = _Block(start, stop, level, tree, ids, sq_max)
         self._prefetch_block(block, self._slot)
+        self._merged = None
         return block
 
     def update(self, forest) -> None:
@@ -123,17 +127,41 @@ class KDTreeIndex:
         """The next searches are for these targets, in order (slots 0, 1, ...)."""
         self._targets = self._point(targets)
         self._slot = 0
+        self._merged = None
         for b in self.blocks:
             self._prefetch_block(b, 0)
 
-    def _prefetch_block(self, b: _Block, lo: int) -> None:
+    def _prefetch_block(self, b: _Block, lo: int, span: int = WINDOW) -> None:
         b.cand = None
         if b.tree is None or self._targets is None or lo >= len(self._targets):
             return
         k = min(K0, b.size)
-        d, j = b.tree.query(self._targets[lo:], k=k)
+        d, j = b.tree.query(self._targets[lo:lo + span], k=k)
         j = j.reshape(len(j), k)
         b.cand, b.pts, b.kth, b.cand_lo = b.ids[j], b.tree.data[j], d.reshape(len(d), k)[:, -1] ** 2, lo
+
+    def _merge(self, blocks: list[_Block], slots: np.ndarray) -> tuple | None:
+        """(first slot, candidates (m, c), their float64 scores (m, c), k-th distances (m, blocks), blocks that
+        hold at most K0 points) over target slots [first, first + m) that every block's prefetch covers and
+        that include `slots`, asking the blocks afresh if need be. Built once per window of targets and per
+        new block, so a search only re-checks validity. None when the slots are not in the batch."""
+        m = self._merged
+        if m is None or not (m[0] <= slots[0] and slots[-1] < m[0] + len(m[1])):
+            if self._targets is None or slots[-1] >= len(self._targets):
+                return None
+            if not all(b.cand is not None and b.cand_lo <= slots[0] and slots[-1] < b.cand_lo + len(b.cand)
+                       for b in blocks):
+                for b in blocks:
+                    self._prefetch_block(b, int(slots[0]), max(WINDOW, len(slots)))
+            lo = max(b.cand_lo for b in blocks)
+            hi = min(b.cand_lo + len(b.cand) for b in blocks)
+            tp = self._targets[lo:hi, None, :]
+            pts = np.concatenate([b.pts[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1)
+            m = self._merged = (
+                lo, np.concatenate([b.cand[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1),
+                self._scores(pts, tp, tp), np.stack([b.kth[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1),
+                np.array([K0 >= b.size for b in blocks], bool))
+        return m
 
     def _tail_points(self, forest) -> np.ndarray:
         n = forest.n_nodes
@@ -182,28 +210,24 @@ class KDTreeIndex:
         tt_all = (t_all * t_all).sum(1)
         blocks = [b for b in self.blocks if b.tree is not None]
         self._sq_max = max([b.sq_max for b in blocks], default=0.0)
-        pre = slots is not None and all(b.cand is not None and b.cand_lo <= slots[0]
-                                        and slots[-1] - b.cand_lo < len(b.cand) for b in blocks)
-        if blocks and pre:
-            rows = [np.asarray(slots) - b.cand_lo for b in blocks]
-            cand = np.concatenate([b.cand[r] for b, r in zip(blocks, rows)], axis=1)  # (m, c)
-            pts = np.concatenate([b.pts[r] for b, r in zip(blocks, rows)], axis=1)  # (m, c, d)
-            kth = np.stack([b.kth[r] for b, r in zip(blocks, rows)], axis=1)  # (m, blocks)
-            sc = self._scores(pts, tp_all[:, None, :], t_all[:, None, :])
+        merged = self._merge(blocks, np.asarray(slots)) if blocks and slots is not None else None
+        pre = merged is not None
+        if pre:
+            rows = np.asarray(slots) - merged[0]
+            cand, sc, kth, full = merged[1][rows], merged[2][rows], merged[3][rows], merged[4]
             sc[key[cand, -1] <= INVALID] = -np.inf
         tpts = self._tail_points(forest)
         tail = self._tail_scores(tpts, tp_all, t_all)
         tail[:, key[built:n, -1] <= INVALID] = -np.inf
-        full = np.array([K0 >= b.size for b in blocks], bool)
         picked: list[int] = []
         for r in range(m):
             t, tp, tt = t_all[r], tp_all[r], float(tt_all[r])
             tr = tail[r]
-            if blocks and pre:
+            if pre:
                 c, s = cand[r], sc[r]
                 best = max(float(s.max()), float(tr.max()) if len(tr) else -np.inf)
                 if not (full | (kth[r] > self._edge(best, tt))).all():
-                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
+                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked, int(slots[r]))
             elif blocks:
                 c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
             else:
@@ -218,23 +242,28 @@ class KDTreeIndex:
             if r + 1 < m:  # the later targets of this batch must not start where this rollout started
                 if p >= built:
                     tail[r + 1:, p - built] = -np.inf
-                elif blocks and pre:
+                elif pre:
                     rest = sc[r + 1:]
                     rest[cand[r + 1:] == p] = -np.inf
         return m
 
-    def _complete(self, forest, blocks, t, tp, tt, tr, picked):
-        """One search with direct block queries, k grown until every block is complete."""
+    def _complete(self, forest, blocks, t, tp, tt, tr, picked, slot=None):
+        """One search with direct block queries, k grown until every block is complete. With `slot`, each
+        block's prefetched candidates for that target slot are the first answer: only incomplete blocks
+        are asked again."""
         key = forest.key
         ks = [min(K0, b.size) for b in blocks]
-        got = [self._query(b, tp, k) for b, k in zip(blocks, ks)]
+        if slot is None:
+            got = [self._query(b, tp, k) for b, k in zip(blocks, ks)]
+        else:
+            got = [(b.cand[slot - b.cand_lo], b.pts[slot - b.cand_lo], b.kth[slot - b.cand_lo]) for b in blocks]
         while True:
-            c = np.concatenate([b.ids[j] for b, (j, _) in zip(blocks, got)])
-            s = self._scores(np.concatenate([b.tree.data[j] for b, (j, _) in zip(blocks, got)]), tp, t)
+            c = np.concatenate([g[0] for g in got])
+            s = self._scores(np.concatenate([g[1] for g in got]), tp, t)
             s[(key[c, -1] <= INVALID) | np.isin(c, picked)] = -np.inf
             best = max(float(s.max()) if len(s) else -np.inf, float(tr.max()) if len(tr) else -np.inf)
             edge = self._edge(best, tt)
-            redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][1][-1] > edge]
+            redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][2] > edge]
             if not redo:
                 return c, s, best
             for i in redo:
@@ -242,9 +271,11 @@ class KDTreeIndex:
                 got[i] = self._query(blocks[i], tp, ks[i])
 
     def _query(self, b: _Block, tp: np.ndarray, k: int):
+        """(node ids, points, squared distance of the k-th) of the block's k points nearest the target."""
         self.requeries += 1
         d, j = b.tree.query(tp, k=k)
-        return np.atleast_1d(j), np.atleast_1d(d) ** 2
+        j = np.atleast_1d(j)
+        return b.ids[j], b.tree.data[j], float(np.atleast_1d(d)[-1]) ** 2
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
