@@ -3,8 +3,10 @@
 floor = one set-state + step of the env, plus one [256, 256] Q forward (numpy, batch 1) per sample:
 the work any implementation of Algorithm 1 must do. Per (env, search, rollout_batch, N) we print
 samples/s, the ratio to the floor, per-sample cost at N vs at the first N (a quadratic term would
-show here), the speed vs the first rollout_batch (1) at the same N, measured right before it, bytes per node (the node arrays plus the
-search index), and the growth of the process's resident memory per node (explorer built and grown). rollout_batch > 1 is the
+show here; also over each size's own floor, so the machine's drift cancels), the speed vs the first
+rollout_batch (1) at the same N, measured right before it, bytes per node (the node arrays plus the
+search index), and the growth of the process's resident memory per node (explorer built and grown).
+Sizes under 100,000 are grown several times (seeds 0, 1, ...) and the median time is kept. rollout_batch > 1 is the
 lockstep path: the envs' batched dynamics (`step_many`), one Q forward and one insert per step.
 
 `--searches exact kdtree` grows with the exact scan and with the k-d tree index (tree.search); the
@@ -34,17 +36,21 @@ from rrt_ray.learner.threads import blas_pinned
 from rrt_ray.tree import guidance
 
 
-def floor_us(env, q: NumpyQ, n: int = 3000) -> float:
-    rng = np.random.default_rng(0)
-    state, _ = env.reset(0)
-    elapsed = 0
-    t = time.perf_counter()
-    with blas_pinned():
-        for _ in range(n):
-            res = env.step_from(state, elapsed, int(rng.integers(env.n_actions)))
-            q(res.obs[None])
-            state, elapsed = (res.state, elapsed + 1) if not (res.terminated or res.truncated) else (env.reset(0)[0], 0)
-    return (time.perf_counter() - t) / n * 1e6
+def floor_us(env, q: NumpyQ, n: int = 3000, repeats: int = 3) -> float:
+    """µs per sample of the floor, median of `repeats` timings."""
+    times = []
+    for _ in range(repeats):
+        rng = np.random.default_rng(0)
+        state, _ = env.reset(0)
+        elapsed = 0
+        t = time.perf_counter()
+        with blas_pinned():
+            for _ in range(n):
+                res = env.step_from(state, elapsed, int(rng.integers(env.n_actions)))
+                q(res.obs[None])
+                state, elapsed = (res.state, elapsed + 1) if not (res.terminated or res.truncated) else (env.reset(0)[0], 0)
+        times.append((time.perf_counter() - t) / n * 1e6)
+    return float(np.median(times))
 
 
 def rss() -> int:
@@ -54,13 +60,18 @@ def rss() -> int:
 
 
 def grow(env_id: str, n: int, batch: int, search: str, weights):
+    """The last explorer grown, its µs per sample (median over repeats: a small forest grows in milliseconds,
+    so one growth would be mostly noise), bytes per node, RSS growth per node."""
     cfg = Config(env={"id": env_id}, tree={"n_samples": n, "rollout_batch": batch, "search": search})
-    rss0 = rss()
-    ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=0, weights=weights)
-    t = time.perf_counter()
-    ex.grow(n)
-    per = (time.perf_counter() - t) / n * 1e6
-    return ex, per, ex.forest.nbytes() / ex.forest.n_nodes, (rss() - rss0) / ex.forest.n_nodes
+    pers = []
+    for seed in range(max(1, min(9, 100_000 // n))):
+        rss0 = rss()
+        ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=seed, weights=weights)
+        t = time.perf_counter()
+        ex.grow(n)
+        pers.append((time.perf_counter() - t) / n * 1e6)
+        grown = rss() - rss0
+    return ex, float(np.median(pers)), ex.forest.nbytes() / ex.forest.n_nodes, grown / ex.forest.n_nodes
 
 
 def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
@@ -113,8 +124,9 @@ def main() -> None:
     print(f"# tree growth, 1 thread, {platform.processor() or platform.machine()}, python {platform.python_version()}; "
           f"tree.metric cosine_softmax_q, random [256, 256] guide, K = 5")
     print("| env | search | rollout_batch | N | samples/s | floor samples/s | time / floor | cost per sample vs N=first "
-          "| speed vs the first rollout_batch | bytes/node (arrays + index) | RSS growth / node |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| the same, each over its own floor | speed vs the first rollout_batch | bytes/node (arrays + index) "
+          "| RSS growth / node |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     notes = []
     for env_id in args.envs:
         env = make_env(Config(env={"id": env_id}).env)
@@ -129,11 +141,13 @@ def main() -> None:
                 base = None
                 for batch in args.batches:
                     ex, per, nbytes, rss_node = grow(env_id, n, batch, search, weights)
-                    first.setdefault(batch, per)
+                    first.setdefault(batch, (per, floor))
                     base = base or per
+                    # over its own floor: the machine's speed, which moves ~2x over minutes here, cancels
+                    normed = (per / floor) / (first[batch][0] / first[batch][1])
                     print(f"| {env_id} | {search} | {batch} | {n:,} | {1e6 / per:,.0f} | {1e6 / floor:,.0f} | "
-                          f"{per / floor:.2f} | {per / first[batch]:.2f} | {base / per:.2f} | {nbytes:.0f} | "
-                          f"{rss_node:.0f} |", flush=True)
+                          f"{per / floor:.2f} | {per / first[batch][0]:.2f} | {normed:.2f} | {base / per:.2f} | "
+                          f"{nbytes:.0f} | {rss_node:.0f} |", flush=True)
                     if search == "kdtree" and n == sizes[-1] and batch == args.batches[-1]:
                         last = ex
                     del ex

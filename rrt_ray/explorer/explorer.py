@@ -146,8 +146,9 @@ class Explorer:
         return [node, self.cfg.rollout_k]
 
     def _start_rollouts(self, m: int) -> None:
-        """tree.search = kdtree: start up to m rollouts with one batched search (`Forest.nearest_many`),
-        the same starts as m calls of `_start_rollout`; stops early where a target finds no valid node."""
+        """tree.search = kdtree: start up to m rollouts with one batched search (`Forest.nearest_many`), the same
+        starts as m calls of `_start_rollout` with the active rollouts' nodes hidden (here: excluded); stops
+        early where a target finds no valid node."""
         if not len(self._targets):
             self._refill_targets()
             self.forest.prefetch(self._targets)
@@ -157,11 +158,8 @@ class Explorer:
         slots = np.arange(self._slot, self._slot + take)
         self._slot += take
         rng = self.rng if self.cfg.tie_break == "random" else None
-        nodes = self.forest.nearest_many(targets, rng, slots)
-        for i, node in enumerate(nodes):
-            self._active.append([node, self.cfg.rollout_k])
-            if i < len(nodes) - 1 or len(nodes) < take:
-                self.forest.hide([node])
+        nodes = self.forest.nearest_many(targets, rng, slots, exclude=[r[0] for r in self._active])
+        self._active.extend([node, self.cfg.rollout_k] for node in nodes)
         if len(nodes) < take:  # target len(nodes) found no valid node: it gets a fresh root, as in _start_rollout
             self._targets = np.concatenate((targets[len(nodes) + 1:], self._targets))
             self._slot = int(slots[len(nodes)]) + 1
@@ -214,13 +212,13 @@ class Explorer:
         made = 0
         active = self._active
         while made < n:
-            if len(active) < B:  # distinct start nodes: hide the ones already being expanded
+            if len(active) < B and forest.index is not None:  # distinct start nodes: the index excludes
+                while len(active) < B:                          # the ones already being expanded
+                    self._start_rollouts(B - len(active))
+            elif len(active) < B:  # the exact scan: hide them
                 forest.hide([r[0] for r in active])
                 while len(active) < B:
-                    if forest.index is not None and B - len(active) > 1:
-                        self._start_rollouts(B - len(active))
-                    else:
-                        active.append(self._start_rollout())
+                    active.append(self._start_rollout())
                     if len(active) < B:
                         forest.hide([active[-1][0]])
                 forest.unhide()

@@ -227,10 +227,11 @@ class Forest:
                 i = int(tied[rng.integers(tied.size)])
         return i
 
-    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, slots=None) -> list[int]:
-        """tree.search = kdtree: `nearest` for each target in turn, each excluding the nodes picked for the
-        targets before it (the lockstep path's distinct start nodes); stops before the first target that
-        has no valid node left (the caller adds a root), so the list may be shorter than the targets."""
+    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, slots=None,
+                     exclude=()) -> list[int]:
+        """tree.search = kdtree: `nearest` for each target in turn, never a node in `exclude` nor one picked
+        for the targets before it (the lockstep path's distinct start nodes); stops before the first target
+        that has no valid node left (the caller adds a root), so the list may be shorter than the targets."""
         picked: list[int] = []
 
         def pick(tied: np.ndarray) -> int:
@@ -243,7 +244,7 @@ class Forest:
             picked.append(i)
             return i
 
-        self.index.nearest_many(self, targets, None if slots is None else np.asarray(slots), pick)
+        self.index.nearest_many(self, targets, None if slots is None else np.asarray(slots), pick, exclude)
         return picked
 
     def untried_probs(self, i: int) -> np.ndarray:

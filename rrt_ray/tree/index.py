@@ -33,19 +33,21 @@ from scipy.spatial import cKDTree
 
 INVALID = -1e29  # key[:, -1] at or below this: an invalid (or hidden) node
 K0 = 16  # points asked of each block per search
+COMPACT = 0.25  # a block is rebuilt over its valid nodes when completions asked it for this share of its size
 WINDOW = 128  # target slots a prefetch covers: candidates asked for long before their search go stale
 TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in different orders
 SLACK = 1e-12  # rounding of float64 scores and tree distances, relative to 1 + |t|^2 + |f|^2
 
 
 class _Block:
-    __slots__ = ("start", "stop", "level", "tree", "ids", "sq_max", "cand", "pts", "kth", "cand_lo")
+    __slots__ = ("start", "stop", "level", "tree", "ids", "sq_max", "cand", "pts", "kth", "cand_lo", "work")
 
     def __init__(self, start, stop, level, tree, ids, sq_max):
         self.start, self.stop, self.level, self.tree, self.ids = start, stop, level, tree, ids
         self.sq_max = sq_max  # the largest |point|^2 in the block (rounding slack)
         self.cand = self.pts = self.kth = None  # prefetched: node ids (m, k), points (m, k, d), k-th d^2 (m,)
         self.cand_lo = 0  # first target slot the prefetch covers
+        self.work = 0  # points asked of it by completions since it was built (see `compact`)
 
     @property
     def size(self) -> int:
@@ -95,7 +97,15 @@ class KDTreeIndex:
         return block
 
     def update(self, forest) -> None:
-        """Move whole tails of T nodes into blocks, merging blocks of equal level."""
+        """Move whole tails of T nodes into blocks, merging blocks of equal level; compact worn blocks.
+
+        Exhausted nodes gather where the random targets keep pointing (the reachable set's edge), and a
+        block's k nearest points there are all invalid: every search then asks again with a larger k. A
+        block asked for COMPACT x its size in such completions is rebuilt over its valid nodes, which costs
+        about what those completions did and empties the region again."""
+        for i, b in enumerate(self.blocks):
+            if b.work > COMPACT * b.size:
+                self.blocks[i] = self._build(forest, b.start, b.stop, b.level)
         n = forest.n_nodes
         if not self.blocks and self.built == 0 and n >= 2 * self.tail:  # a fresh (re)build: one big block
             stop = n - n % self.tail
@@ -195,8 +205,8 @@ class KDTreeIndex:
         """Squared tree distance within which every point scoring >= best lies."""
         return (2.0 - 2.0 * best if self.cosine else tt - best) + SLACK * (1.0 + tt + self._sq_max)
 
-    def nearest_many(self, forest, targets: np.ndarray, slots: np.ndarray | None, pick) -> int:
-        """Search for each target in turn, each excluding the nodes picked for the ones before it.
+    def nearest_many(self, forest, targets: np.ndarray, slots: np.ndarray | None, pick, exclude=()) -> int:
+        """Search for each target in turn, excluding the nodes in `exclude` and those picked for the ones before it.
 
         pick(tied) -> node: the forest's tie-break over the sorted tie set. Returns how many targets were
         answered: fewer than given when one has no valid node left (the caller adds a root for it)."""
@@ -216,10 +226,15 @@ class KDTreeIndex:
             rows = np.asarray(slots) - merged[0]
             cand, sc, kth, full = merged[1][rows], merged[2][rows], merged[3][rows], merged[4]
             sc[key[cand, -1] <= INVALID] = -np.inf
+        picked: list[int] = [int(e) for e in exclude]
+        if picked and pre:
+            sc[np.isin(cand, picked)] = -np.inf
         tpts = self._tail_points(forest)
         tail = self._tail_scores(tpts, tp_all, t_all)
         tail[:, key[built:n, -1] <= INVALID] = -np.inf
-        picked: list[int] = []
+        if picked:
+            late = np.asarray(picked, np.int64)
+            tail[:, late[late >= built] - built] = -np.inf
         for r in range(m):
             t, tp, tt = t_all[r], tp_all[r], float(tt_all[r])
             tr = tail[r]
@@ -266,16 +281,22 @@ class KDTreeIndex:
             redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][2] > edge]
             if not redo:
                 return c, s, best
+            bound = np.sqrt(edge) * (1.0 + 1e-9)  # every point that can tie or beat `best` lies within
             for i in redo:
                 ks[i] = min(4 * ks[i], blocks[i].size)
-                got[i] = self._query(blocks[i], tp, ks[i])
+                blocks[i].work += ks[i]
+                got[i] = self._query(blocks[i], tp, ks[i], bound)
 
-    def _query(self, b: _Block, tp: np.ndarray, k: int):
-        """(node ids, points, squared distance of the k-th) of the block's k points nearest the target."""
+    def _query(self, b: _Block, tp: np.ndarray, k: int, bound: float = np.inf):
+        """(node ids, points, squared distance of the k-th) of the block's k points nearest the target, of
+        those within `bound`; fewer than k within it: the block holds no other point there (k-th = inf)."""
         self.requeries += 1
-        d, j = b.tree.query(tp, k=k)
-        j = np.atleast_1d(j)
-        return b.ids[j], b.tree.data[j], float(np.atleast_1d(d)[-1]) ** 2
+        d, j = b.tree.query(tp, k=k, distance_upper_bound=bound)
+        d, j = np.atleast_1d(d), np.atleast_1d(j)
+        if not np.isfinite(d[-1]):
+            keep = j < b.tree.n
+            return b.ids[j[keep]], b.tree.data[j[keep]], np.inf
+        return b.ids[j], b.tree.data[j], float(d[-1]) ** 2
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
