@@ -14,8 +14,12 @@ exact scan is skipped above `--exact-max` (its cost is O(N) per search). For the
 of each env we print the recall against the exact scan (the scan's tie set, float32 as configured;
 and the float64 nearest) and the time of a weight sync (re-embedding every node + rebuilding the index).
 
+With kdtree, the largest forest of each rollout_batch then grows `--chunk` more samples per round, in
+`--rounds` rounds alternating with fresh forests of the smallest size (exact and kdtree): the marginal
+per-sample cost at N against that at the small N, both measured within the same minute or two.
+
     .venv/bin/python benchmarks/tree_growth.py [--sizes 2000 8000 50000] [--envs MountainCar-v0 Acrobot-v1]
-        [--batches 1 16] [--searches exact] [--exact-max 50000]
+        [--batches 1 16] [--searches exact] [--exact-max 50000] [--rounds 5] [--chunk 20000]
 """
 
 from __future__ import annotations
@@ -112,6 +116,20 @@ def reembed_s(ex: Explorer, obs_dim: int, n_actions: int) -> tuple[float, float]
     return forward, time.perf_counter() - t
 
 
+def alternating(env_id: str, big: Explorer, small_n: int, batch: int, weights, rounds: int, chunk: int):
+    """The marginal µs per sample of the big forest (growing `chunk` more), and the µs per sample of fresh
+    small forests with the exact scan and with the index, in alternating rounds: medians over the rounds,
+    so a drift of the machine's speed hits both sides alike."""
+    at_big, small = [], {"exact": [], "kdtree": []}
+    for _ in range(rounds):
+        for search in small:
+            small[search].append(grow(env_id, small_n, batch, search, weights)[1])
+        t = time.perf_counter()
+        big.grow(chunk)
+        at_big.append((time.perf_counter() - t) / chunk * 1e6)
+    return float(np.median(at_big)), {k: float(np.median(v)) for k, v in small.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[2000, 8000, 50000])
@@ -119,6 +137,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 16], help="tree.rollout_batch values (1 = exact Algorithm 1)")
     ap.add_argument("--searches", nargs="+", default=["exact"], choices=["exact", "kdtree"])
     ap.add_argument("--exact-max", type=int, default=50_000, help="largest N grown with the exact scan")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating rounds: the largest kdtree forest's marginal "
+                    "cost vs fresh forests of the smallest size (0: skip)")
+    ap.add_argument("--chunk", type=int, default=20_000, help="samples the large forest grows per round")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"# tree growth, 1 thread, {platform.processor() or platform.machine()}, python {platform.python_version()}; "
@@ -127,7 +148,7 @@ def main() -> None:
           "| the same, each over its own floor | speed vs the first rollout_batch | bytes/node (arrays + index) "
           "| RSS growth / node |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    notes = []
+    notes, marginal = [], []
     for env_id in args.envs:
         env = make_env(Config(env={"id": env_id}).env)
         weights = QNetwork(env.obs_dim, env.n_actions, [256, 256]).get_weights()
@@ -150,6 +171,9 @@ def main() -> None:
                           f"{nbytes:.0f} | {rss_node:.0f} |", flush=True)
                     if search == "kdtree" and n == sizes[-1] and batch == args.batches[-1]:
                         last = ex
+                    if search == "kdtree" and n == sizes[-1] and args.rounds and len(sizes) > 1:
+                        big, small = alternating(env_id, ex, sizes[0], batch, weights, args.rounds, args.chunk)
+                        marginal.append((env_id, batch, ex.forest.n_nodes, big, small))
                     del ex
             if last is not None:
                 r_scan, r64 = recall(last)
@@ -161,6 +185,15 @@ def main() -> None:
                 del last
     for line in notes:
         print("#", line)
+    if marginal:
+        print(f"\n# marginal cost at the largest N (kdtree, {args.chunk:,} more samples per round) vs fresh forests of "
+              f"N = {args.sizes[0]:,}, {args.rounds} alternating rounds, medians")
+        print("| env | rollout_batch | N at the end | µs/sample at N | µs/sample at small N, exact | "
+              "the same, kdtree | cost at N / small exact | cost at N / small kdtree |")
+        print("|---|---|---|---|---|---|---|---|")
+        for env_id, batch, n, big, small in marginal:
+            print(f"| {env_id} | {batch} | {n:,} | {big:.1f} | {small['exact']:.1f} | {small['kdtree']:.1f} | "
+                  f"{big / small['exact']:.2f} | {big / small['kdtree']:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

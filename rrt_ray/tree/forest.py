@@ -51,6 +51,9 @@ class Forest:
         self._query = np.zeros(self.feat_dim + 1, self.key.dtype)
         self._query[-1] = 1.0
         self._hidden: list[tuple[np.ndarray, np.ndarray]] = []  # (nodes, their saved key rows) while hidden
+        self._row = np.dtype((np.void, self.state.itemsize * state_dim))  # a state as one sortable value
+        self._distinct = np.zeros(0, self._row)  # the distinct states of nodes [0, _distinct_upto), sorted
+        self._distinct_upto = 0
         self.searches = 0
         self.tied_searches = 0  # searches whose best score was shared by several valid nodes
         self.tie_size_sum = 0
@@ -288,7 +291,7 @@ class Forest:
         children = np.bincount(self.parent[:n][self.parent[:n] >= 0], minlength=n)
         expanded = children[children > 0]
         goal = int(self.terminated[:n].sum()) if goal_on_termination else 0
-        distinct = len(np.unique(self.state[:n], axis=0)) if n else 0
+        distinct = self.distinct_states()
         return {
             "tree/nodes": float(n),
             "tree/transitions": float(t),
@@ -306,9 +309,25 @@ class Forest:
             "tree/tie_size_mean": self.tie_size_sum / self.tied_searches if self.tied_searches else 0.0,
         }
 
+    def distinct_states(self) -> int:
+        """How many nodes hold distinct states, kept up to date incrementally: stats() runs after every grow,
+        and a full np.unique over a million states each time would cost more than the growth."""
+        n = self.n_nodes
+        if self._distinct_upto < n:
+            new = np.ascontiguousarray(self.state[self._distinct_upto:n] + 0.0)  # -0.0 counts as 0.0
+            rows = np.unique(new.view(self._row).ravel())
+            old = self._distinct
+            pos = np.searchsorted(old, rows)
+            fresh = np.ones(len(rows), bool)
+            if len(old):
+                fresh = (pos == len(old)) | (old[np.minimum(pos, len(old) - 1)] != rows)
+            self._distinct = np.insert(old, pos[fresh], rows[fresh])
+            self._distinct_upto = n
+        return len(self._distinct)
+
     def nbytes(self) -> int:
         """Bytes of the node arrays (the first n_nodes rows) and of the search index, if any."""
-        arrays = sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN)
+        arrays = sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN) + self._distinct.nbytes
         return arrays + (self.index.nbytes() if self.index is not None else 0)
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -325,6 +344,7 @@ class Forest:
         for name in _GROWN:
             getattr(self, name)[:n] = d[name]
         self.n_nodes, self.n_roots = n, int(d["n_roots"])
+        self._distinct, self._distinct_upto = np.zeros(0, self._row), 0
         if "search_counts" in d:
             self.searches, self.tied_searches, self.tie_size_sum = (int(v) for v in d["search_counts"])
         if self.index is not None:

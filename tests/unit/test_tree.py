@@ -152,6 +152,24 @@ def test_several_roots_and_stats():
     assert s["tree/depth_max"] >= 1 and s["tree/distinct_states"] == 304
 
 
+def test_distinct_states_are_counted_incrementally_as_np_unique_counts_them(rng):
+    """Repeated states (MountainCar's left wall: x = -1.2, v = 0) count once, -0.0 as 0.0, also when the
+    nodes arrive in chunks and after a restore."""
+    f = Forest(state_dim=2, obs_dim=2, n_actions=3, metric="euclidean_state")
+    pool = np.array([[-1.2, 0.0], [-1.2, -0.0], [0.5, 0.01], [0.1, -0.02]])
+    f.add_root(pool[0], pool[0], np.full(3, 1 / 3), pool[0])
+    for chunk in (1, 7, 50, 300):
+        for state in pool[rng.integers(0, len(pool), chunk)] + rng.integers(0, 2, (chunk, 1)) * 0.25:
+            f.add_child(0, 0, state, state, -1.0, False, False, np.full(3, 1 / 3), state, 0)
+            f.tried[0] = False  # keep the root expandable
+        assert f.distinct_states() == len(np.unique(f.state[: f.n_nodes], axis=0)) <= 8
+    ex = make_explorer("MountainCar-v0", n_samples=600)
+    ex.grow(600)
+    twin = make_explorer("MountainCar-v0", n_samples=600)
+    twin.set_state(ex.get_state())
+    assert twin.forest.distinct_states() == ex.forest.distinct_states() == len(np.unique(ex.forest.state[:601], axis=0))
+
+
 def test_reembed_after_new_weights_uses_new_q():
     ex = make_explorer("MountainCar-v0", n_samples=200)
     ex.grow(200)
