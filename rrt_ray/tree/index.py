@@ -69,6 +69,7 @@ class KDTreeIndex:
         self._tail_buf = np.zeros((256, feat_dim))  # the tail's float64 points (grown as needed)
         self._tail_from = self._tail_upto = 0
         self._merged: tuple | None = None  # the blocks' prefetch side by side, scored (see _merge)
+        self._mark, self._marked_ids = np.zeros(0, bool), np.zeros(0, np.int64)  # see _marked
 
     # -- maintenance ---------------------------------------------------------------------------
     def reset(self) -> None:
@@ -120,7 +121,7 @@ class KDTreeIndex:
 
     def nbytes(self) -> int:
         """Bytes the index holds: per block its tree (points, indices, nodes with boxes) and node ids."""
-        total = self._tail_buf.nbytes
+        total = self._tail_buf.nbytes + self._mark.nbytes
         for b in self.blocks:
             total += b.ids.nbytes
             if b.tree is not None:
@@ -228,7 +229,7 @@ class KDTreeIndex:
             sc[key[cand, -1] <= INVALID] = -np.inf
         picked: list[int] = [int(e) for e in exclude]
         if picked and pre:
-            sc[np.isin(cand, picked)] = -np.inf
+            sc[self._marked(n, picked)[cand]] = -np.inf
         tpts = self._tail_points(forest)
         tail = self._tail_scores(tpts, tp_all, t_all)
         tail[:, key[built:n, -1] <= INVALID] = -np.inf
@@ -262,6 +263,15 @@ class KDTreeIndex:
                     rest[cand[r + 1:] == p] = -np.inf
         return m
 
+    def _marked(self, n: int, nodes: list[int]) -> np.ndarray:
+        """A boolean mask over the forest's nodes, True at `nodes` (np.isin sorts: slow on a few ids)."""
+        if len(self._mark) < n:
+            self._mark = np.zeros(2 * n, bool)
+        self._mark[self._marked_ids] = False
+        self._marked_ids = np.asarray(nodes, np.int64)
+        self._mark[self._marked_ids] = True
+        return self._mark
+
     def _complete(self, forest, blocks, t, tp, tt, tr, picked, slot=None):
         """One search with direct block queries, k grown until every block is complete. With `slot`, each
         block's prefetched candidates for that target slot are the first answer: only incomplete blocks
@@ -275,7 +285,7 @@ class KDTreeIndex:
         while True:
             c = np.concatenate([g[0] for g in got])
             s = self._scores(np.concatenate([g[1] for g in got]), tp, t)
-            s[(key[c, -1] <= INVALID) | np.isin(c, picked)] = -np.inf
+            s[(key[c, -1] <= INVALID) | (self._marked(forest.n_nodes, picked)[c] if picked else False)] = -np.inf
             best = max(float(s.max()) if len(s) else -np.inf, float(tr.max()) if len(tr) else -np.inf)
             edge = self._edge(best, tt)
             redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][2] > edge]
