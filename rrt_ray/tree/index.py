@@ -21,9 +21,12 @@ A node once invalid never becomes valid again, so a block never misses a node th
 A search takes each block's k nearest points, keeps the valid ones, and scores them and the tail.
 A block is *complete* when its k-th point lies beyond the best score's distance (+ rounding slack:
 no unseen point can tie or beat it) or it has no more points; an incomplete block is asked again
-with 4k. Targets come in batches (the explorer draws tree.target_batch at once): `prefetch` asks every
-block for all of them in one call per block, so a search is a few array operations, and
-`nearest_many` answers the lockstep path's several rollout starts together.
+with 4k, for points within that distance only. Targets come in batches (the explorer draws
+tree.target_batch at once): every block is asked for the next WINDOW of them in one call per block,
+and their candidates are scored once per window (`_merge`), so a search is a few array operations;
+`nearest_many` answers the lockstep path's several rollout starts together, excluding the nodes of
+rollouts in progress. Exhausted nodes pile up where targets keep pointing, so a block that
+completions keep asking again is rebuilt over its valid nodes (COMPACT, in `update`).
 """
 
 from __future__ import annotations

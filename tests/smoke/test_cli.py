@@ -109,3 +109,17 @@ def test_ideal_pool_benchmark_runs(tmp_path):
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "ideal pool of 150 transitions" in proc.stdout and proc.stdout.count("updates") == 4  # header + 0, 5, 10
+
+
+def test_tree_growth_benchmark_runs():
+    """benchmarks/tree_growth.py at tiny sizes: the growth table (both searches, two batch sizes) and the
+    alternating marginal-cost table, whose ratios are positive numbers."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/tree_growth.py"), "--sizes", "300", "5000",
+                           "--envs", "MountainCar-v0", "--batches", "1", "4", "--searches", "exact", "kdtree",
+                           "--rounds", "1", "--chunk", "200"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = [line for line in proc.stdout.splitlines() if line.startswith("| MountainCar-v0 |")]
+    assert len(rows) == 2 * 2 * 2 + 2  # search x batch x size, then one marginal row per batch
+    marginal = [r.split("|")[1:-1] for r in rows[-2:]]
+    assert [m[1].strip() for m in marginal] == ["1", "4"] and all(float(m[-1]) > 0 for m in marginal)
+    assert "recall vs the exact float32 scan" in proc.stdout
