@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from rrt_ray.config import ConfigError, load_config, parse_override
 from rrt_ray.errors import DivergenceError
@@ -126,7 +127,7 @@ def _resume_hint(run_dir):
 def _sweep(args) -> int:
     import shlex
 
-    from rrt_ray.tune.tuner import sweep, unfinished
+    from rrt_ray.tune.tuner import diverged, sweep, unfinished
 
     overrides = dict(parse_override(o) for o in args.overrides)
     again = ["rrt-ray", "sweep", args.sweep, *[a for o in args.overrides for a in ("--set", o)]]
@@ -146,8 +147,13 @@ def _sweep(args) -> int:
         print((out / "report.md").read_text())
         print(f"report: {out}")
     print(f"experiment: {experiment}")
-    if errors:
-        print(f"rrt-ray: {len(errors)} trial(s) failed; see {experiment}", file=sys.stderr)
+    stopped = diverged(grid)
+    if errors or stopped:
+        if errors:
+            print(f"rrt-ray: {len(errors)} trial(s) failed; see {experiment}", file=sys.stderr)
+        if stopped:
+            print(f"rrt-ray: {len(stopped)} trial(s) diverged and stopped (learner.on_divergence=stop), their "
+                  f"summaries say where: {', '.join(Path(p).name for p in stopped)}", file=sys.stderr)
         return 1
     return 0
 

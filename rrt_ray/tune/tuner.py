@@ -6,6 +6,7 @@ under its Tune trial directory, so `rrt-ray report` reads sweeps and single runs
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -113,6 +114,17 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     grid = tuner.fit()
     errors = [r.error for r in grid if r.error is not None]
     return experiment, grid, errors
+
+
+def diverged(grid) -> list[str]:
+    """Trial folders whose run stopped on a divergence (learner.on_divergence: stop): finished for Tune, not
+    a result."""
+    out = []
+    for r in grid:
+        summary = Path(r.path) / "run" / "summary.json"
+        if summary.is_file() and json.loads(summary.read_text()).get("status") == "diverged":
+            out.append(str(r.path))
+    return out
 
 
 def unfinished(grid) -> list[str]:

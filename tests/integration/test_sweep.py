@@ -47,3 +47,24 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
     assert any(p.name.startswith("convergence_CartPole-v1") for p in pngs)
     assert any(p.name.startswith("coverage_CartPole-v1") for p in pngs)
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+
+
+@pytest.mark.ray
+def test_a_diverged_trial_is_named_not_taken_for_a_result(ray_local, tmp_path):
+    """learner.lr = 1e6 diverges (on_divergence: stop): Tune sees the trial end normally, `diverged` finds
+    it by its run summary, so `rrt-ray sweep` can exit 1 naming it."""
+    from rrt_ray.tune.tuner import diverged
+
+    sweep_file = tmp_path / "lr.yaml"
+    sweep_file.write_text(
+        f"base: {ROOT / 'configs/cartpole_quick.yaml'}\n"
+        + "arms: [fixed_buffer]\nseeds: [0]\ngrid: {learner.lr: [0.001, 1000000.0]}\n"
+        + "set: {learner.updates: 30, learner.eval_every: 15, learner.batch_size: 32, guide.pool_size: 300,"
+          " tree.n_samples: 120, eval.episodes: 3, network.hidden: [32]}\n")
+    experiment, grid, errors = sweep(str(sweep_file), out_dir=str(tmp_path / "out"))
+    assert errors == [] and len(grid) == 2
+    stopped = diverged(grid)
+    assert len(stopped) == 1, stopped
+    status = {str(r.path): json.loads((Path(r.path) / "run" / "summary.json").read_text()) for r in grid}
+    assert status[stopped[0]]["status"] == "diverged" and status[stopped[0]]["diverged"][0]["arm"].startswith("fixed_buffer")
+    assert [s["status"] for p, s in status.items() if p != stopped[0]] == ["complete"]
