@@ -174,7 +174,11 @@ class Forest:
         return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1))
 
     def hide(self, nodes) -> None:
-        """Make valid nodes lose every search until `unhide` (the lockstep path's rollouts in progress)."""
+        """Make valid nodes lose every exact-scan search until `unhide` (the lockstep path's rollouts in
+        progress). The kdtree search takes them as `nearest_many(..., exclude=)` instead: it reads the keys
+        into its blocks, so keys must stay true."""
+        if self.index is not None:
+            raise RuntimeError("Forest.hide is for tree.search=exact; with the index pass exclude= to nearest_many")
         nodes = np.asarray(nodes, np.int64)
         if nodes.size:
             self._hidden.append((nodes, self.key[nodes].copy()))
@@ -187,15 +191,8 @@ class Forest:
             self.key[nodes] = saved
 
     def search_features(self, ids: np.ndarray) -> np.ndarray:
-        """The nodes' search features (float64), hidden ones included as they are when not hidden."""
-        pts = self.key[ids, :-1].astype(np.float64)
-        if self._hidden and len(ids):
-            nodes = np.concatenate([h[0] for h in self._hidden])
-            saved = np.concatenate([h[1] for h in self._hidden])
-            pos = np.searchsorted(ids, nodes)
-            hit = (pos < len(ids)) & (ids[np.minimum(pos, len(ids) - 1)] == nodes)
-            pts[pos[hit]] = saved[hit, :-1]
-        return pts
+        """The nodes' search features (float64)."""
+        return self.key[ids, :-1].astype(np.float64)
 
     def prefetch(self, targets: np.ndarray) -> None:
         """The next searches are for these targets in order (slots 0, 1, ...): the index asks for all at once."""

@@ -15,7 +15,7 @@ Structure (Bentley-Saxe's logarithmic method over the forest's append-only node 
           O(log(N / T)) of them and each node is rebuilt O(log(N / T)) times
   tail    the newest < 2T nodes [built, n), scored exactly (their float64 points kept incrementally)
 Nodes invalidated later stay in their block's tree and are filtered on the forest's key
-(`key[:, -1]`, the invalid bias; the lockstep path's hidden nodes are filtered the same way).
+(`key[:, -1]`, the invalid bias); the nodes of rollouts in progress come as `exclude`.
 A node once invalid never becomes valid again, so a block never misses a node that can still win.
 
 A search takes each block's k nearest points, keeps the valid ones, and scores them and the tail.
@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-INVALID = -1e29  # key[:, -1] at or below this: an invalid (or hidden) node
+INVALID = -1e29  # key[:, -1] at or below this: an invalid node
 K0 = 16  # points asked of each block per search
 COMPACT = 0.25  # a block is rebuilt over its valid nodes when completions asked it for this share of its size
 WINDOW = 128  # target slots a prefetch covers: candidates asked for long before their search go stale
@@ -50,7 +50,7 @@ class _Block:
         self.sq_max = sq_max  # the largest |point|^2 in the block (rounding slack)
         self.cand = self.pts = self.kth = None  # prefetched: node ids (m, k), points (m, k, d), k-th d^2 (m,)
         self.cand_lo = 0  # first target slot the prefetch covers
-        self.work = 0  # points asked of it by completions since it was built (see `compact`)
+        self.work = 0  # points asked of it by completions since it was built (compaction: see `update`)
 
     @property
     def size(self) -> int:
@@ -83,14 +83,14 @@ class KDTreeIndex:
         self._tail_from = self._tail_upto = -1  # the tail's points are stale too
 
     def _points(self, forest, ids: np.ndarray) -> np.ndarray:
-        pts = forest.search_features(ids)  # float64, hidden nodes as they are when not hidden
+        pts = forest.search_features(ids)  # float64
         if self.cosine:
             norm = np.sqrt((pts * pts).sum(1))
             pts /= np.where(norm > 0, norm, 1.0)[:, None]
         return pts
 
     def _build(self, forest, start: int, stop: int, level: int) -> _Block:
-        ids = start + np.flatnonzero(forest.valid_mask(start, stop))  # true validity: never the hiding key
+        ids = start + np.flatnonzero(forest.valid_mask(start, stop))
         pts = self._points(forest, ids)
         sq_max = float((pts * pts).sum(1).max()) if len(ids) else 0.0
         tree = cKDTree(pts, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False) if len(ids) else None

@@ -55,7 +55,7 @@ def test_kdtree_forest_equals_exact_forest(env_id, metric, batch):
 @pytest.mark.parametrize("metric", METRICS)
 @pytest.mark.parametrize("env_id", ["MountainCar-v0", "CartPole-v1"])
 def test_kdtree_is_the_float64_nearest(env_id, metric):
-    """On grown forests (blocks, invalid nodes, lockstep hiding done): the index's tie set is the valid
+    """On grown forests (blocks, invalid nodes, lockstep exclusions done): the index's tie set is the valid
     nodes of best float64 score (brute_force_nearest's metric); mostly the float32 scan's pick too."""
     _, kd = grow_pair(env_id, metric, 8, n=4000)
     f = kd.forest
