@@ -263,10 +263,24 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
     src = checkpoint_dir(resume)
     dst = run_dir / DIR
     if src.resolve() != dst.resolve():
-        shutil.copytree(src, dst, dirs_exist_ok=True)
+        _replace_dir(src, dst)
     if (resume / "buffers").is_dir() and resume.resolve() != run_dir.resolve():
         shutil.copytree(resume / "buffers", run_dir / "buffers", dirs_exist_ok=True)
     return loaded
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    """dst becomes a copy of src, whole: a file only dst had (written by a process that died after src was
+    taken, e.g. a Tune trial's later loop state) must not be mixed into the resumed state. Copied beside
+    dst first, so a failed copy leaves dst as it was."""
+    incoming, replaced = dst.with_name(dst.name + ".incoming"), dst.with_name(dst.name + ".replaced")
+    for stale in (incoming, replaced):
+        shutil.rmtree(stale, ignore_errors=True)
+    shutil.copytree(src, incoming)
+    if dst.exists():
+        dst.rename(replaced)
+    incoming.rename(dst)
+    shutil.rmtree(replaced, ignore_errors=True)
 
 
 def _diff(a, b, prefix: str = "") -> list[str]:

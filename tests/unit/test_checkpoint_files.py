@@ -65,3 +65,21 @@ def test_load_resume_reads_everything_and_writes_nothing(tmp_path):
     with pytest.raises(CorruptCheckpoint, match=r"rrt.npz: not a readable npz file \(0 bytes"):
         checkpoint.load_resume(cfg, tmp_path)
     assert {p: p.read_bytes() for p in ck.dir.iterdir()} == before
+
+
+def test_a_resume_from_elsewhere_replaces_the_run_folders_checkpoint_whole(tmp_path):
+    """A Tune retry resumes its trial's run folder from the last checkpoint it reported; the folder's own
+    checkpoint may hold more (the process went on before it died): none of it is mixed into the resume."""
+    cfg = Config()
+    reported = checkpoint.RunCheckpoint(tmp_path / "reported")
+    reported.clear(cfg)
+    reported.finish_arm("dqn", {"x": 1}, [], 0, [])
+    live = checkpoint.RunCheckpoint(tmp_path / "run")
+    live.clear(cfg)
+    live.finish_arm("dqn", {"x": 1}, [], 0, [])
+    live.save_loop("rrt", {"received": 9})  # written after the reported checkpoint was taken
+    loaded = checkpoint.prepare_resume(cfg, tmp_path / "reported", tmp_path / "run")
+    assert loaded.loops == {} and set(loaded.finished) == {"dqn"}
+    assert {p.name: p.read_bytes() for p in live.dir.iterdir()} == {p.name: p.read_bytes() for p in reported.dir.iterdir()}
+    assert checkpoint.load_resume(cfg, tmp_path / "run").loops == {}
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoint"]  # no .incoming/.replaced left
