@@ -134,12 +134,9 @@ class Explorer:
 
     # -- Algorithm 1 ---------------------------------------------------------------------------
     def _start_rollout(self) -> list[int]:
-        target, slot = self._next_target()
-        rng = self.rng if self.cfg.tie_break == "random" else None
-        if self.forest.index is None:
-            node = self.forest.nearest(target, rng)
-        else:  # the index answers from the candidates it prefetched for this slot of the target batch
-            node = self.forest.nearest(target, rng, slot)
+        """tree.search = exact: one rollout start (the index starts them with `_start_rollouts`)."""
+        target, _ = self._next_target()
+        node = self.forest.nearest(target, self.rng if self.cfg.tie_break == "random" else None)
         if node < 0:  # every node exhausted: the forest needs a fresh root
             self.extra_roots += 1
             node = self._add_root()
