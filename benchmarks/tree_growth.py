@@ -92,9 +92,7 @@ def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
         q[:-1] = t
         q[:-1] *= f.scale
         scores = f.key[: f.n_nodes] @ q
-        got = []
-        f.index.nearest_many(f, t[None], None, lambda tied: got.append(tied) or int(tied[0]))
-        pick = got[0][0]
+        pick = f.index.ties(f, t)[0]
         scan_hits += scores[pick] == scores.max()
         t64 = t.astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -178,9 +176,10 @@ def main() -> None:
             if last is not None:
                 r_scan, r64 = recall(last)
                 fwd, rebuild = reembed_s(last, env.obs_dim, env.n_actions)
-                idx = last.forest.index
+                tree = last.forest.index.stats()
                 notes.append(f"{env_id} kdtree, N={last.forest.n_nodes:,}: recall vs the exact float32 scan {r_scan:.3f}, "
-                             f"float64-nearest {r64:.3f}; blocks {len(idx.blocks)}, block re-queries {idx.requeries:,}; "
+                             f"float64-nearest {r64:.3f}; tree nodes {tree['nodes']:,}, depth {tree['depth']}, points held "
+                             f"{tree['points']:,} (invalid ones removed by searches since the rebuild: {tree['removed']:,}); "
                              f"weight sync: re-embed {fwd:.2f} s + index rebuild {rebuild:.2f} s")
                 del last
     for line in notes:

@@ -43,7 +43,6 @@ class Explorer:
                              id_base=id_base(seed), search=tree_cfg.search)
         self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
-        self._slot = 0  # targets taken from the current batch
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
         self.env_steps = 0
         self.extra_roots = 0
@@ -115,15 +114,12 @@ class Explorer:
         margin = self.cfg.target_margin * (self.high - self.low)
         return np.maximum(lo - margin, self.low), np.minimum(hi + margin, self.high)
 
-    def _next_target(self) -> tuple[np.ndarray, int]:
-        """The next random target's feature and its slot in the batch the forest's index prefetched."""
+    def _next_target(self) -> np.ndarray:
+        """The next random target's feature (drawn tree.target_batch at a time)."""
         if not len(self._targets):
             self._refill_targets()
-            self.forest.prefetch(self._targets)
-            self._slot = 0
         t, self._targets = self._targets[0], self._targets[1:]
-        self._slot += 1
-        return t, self._slot - 1
+        return t
 
     def _add_root(self) -> int:
         seed = int(self.rng.integers(0, self.reset_seed_limit))
@@ -135,7 +131,7 @@ class Explorer:
     # -- Algorithm 1 ---------------------------------------------------------------------------
     def _start_rollout(self) -> list[int]:
         """tree.search = exact: one rollout start (the index starts them with `_start_rollouts`)."""
-        target, _ = self._next_target()
+        target = self._next_target()
         node = self.forest.nearest(target, self.rng if self.cfg.tie_break == "random" else None)
         if node < 0:  # every node exhausted: the forest needs a fresh root
             self.extra_roots += 1
@@ -148,18 +144,13 @@ class Explorer:
         early where a target finds no valid node."""
         if not len(self._targets):
             self._refill_targets()
-            self.forest.prefetch(self._targets)
-            self._slot = 0
         take = min(m, len(self._targets))
         targets, self._targets = self._targets[:take], self._targets[take:]
-        slots = np.arange(self._slot, self._slot + take)
-        self._slot += take
         rng = self.rng if self.cfg.tie_break == "random" else None
-        nodes = self.forest.nearest_many(targets, rng, slots, exclude=[r[0] for r in self._active])
+        nodes = self.forest.nearest_many(targets, rng, exclude=[r[0] for r in self._active])
         self._active.extend([node, self.cfg.rollout_k] for node in nodes)
         if len(nodes) < take:  # target len(nodes) found no valid node: it gets a fresh root, as in _start_rollout
             self._targets = np.concatenate((targets[len(nodes) + 1:], self._targets))
-            self._slot = int(slots[len(nodes)]) + 1
             self.extra_roots += 1
             self._active.append([self._add_root(), self.cfg.rollout_k])
 
@@ -319,8 +310,6 @@ class Explorer:
         self.rng.bit_generator.state = state["rng"]
         self._active = [list(r) for r in state["active"]]
         self._targets = state["targets"]
-        self.forest.prefetch(self._targets)
-        self._slot = 0
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])

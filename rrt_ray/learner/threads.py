@@ -9,16 +9,22 @@ libraries numpy (and scipy) loaded, for the duration of a `with` block: torch's 
 
 from __future__ import annotations
 
+import sys
+
 from threadpoolctl import ThreadpoolController
 
 _controller: ThreadpoolController | None = None
+_modules_seen = 0
 _process_limit = None
 
 
 def _get() -> ThreadpoolController:
-    global _controller
-    if _controller is None:  # library discovery is ~0.1 ms: done once, entering a limit is then ~10 us
+    """The BLAS libraries loaded so far. Discovery is ~0.1 ms, entering a limit then ~10 us, so it is
+    redone only after new imports: one may load another BLAS (numba's first compile loads scipy's)."""
+    global _controller, _modules_seen
+    if _controller is None or len(sys.modules) != _modules_seen:
         _controller = ThreadpoolController()
+        _modules_seen = len(sys.modules)
     return _controller
 
 

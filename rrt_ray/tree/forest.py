@@ -190,28 +190,17 @@ class Forest:
             nodes, saved = self._hidden.pop()
             self.key[nodes] = saved
 
-    def search_features(self, ids: np.ndarray) -> np.ndarray:
-        """The nodes' search features (float64)."""
-        return self.key[ids, :-1].astype(np.float64)
-
-    def prefetch(self, targets: np.ndarray) -> None:
-        """The next searches are for these targets in order (slots 0, 1, ...): the index asks for all at once."""
-        if self.index is not None:
-            self.index.prefetch(targets)
-
-    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None,
-                slot: int | None = None) -> int:
+    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None) -> int:
         """Index of the valid node that maximises the metric's score against the target, or -1.
 
         Equal best scores are broken uniformly at random with `rng` (argmax alone would take the
         oldest node, and saturated features tie often: the forest then grows oldest-node-first).
-        `slot`: the target's position in the batch given to `prefetch` (the kdtree search uses it).
         """
         q = self._query
         q[:-1] = target_feature
         q[:-1] *= self.scale
         if self.index is not None:
-            got = self.nearest_many(np.asarray(target_feature)[None], rng, None if slot is None else [slot])
+            got = self.nearest_many(np.asarray(target_feature)[None], rng)
             return got[0] if got else -1
         scores = self.key[: self.n_nodes] @ q
         i = int(scores.argmax())
@@ -227,24 +216,20 @@ class Forest:
                 i = int(tied[rng.integers(tied.size)])
         return i
 
-    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, slots=None,
-                     exclude=()) -> list[int]:
+    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, exclude=()) -> list[int]:
         """tree.search = kdtree: `nearest` for each target in turn, never a node in `exclude` nor one picked
         for the targets before it (the lockstep path's distinct start nodes); stops before the first target
         that has no valid node left (the caller adds a root), so the list may be shorter than the targets."""
-        picked: list[int] = []
 
-        def pick(tied: np.ndarray) -> int:
-            self.searches += 1
-            i = int(tied[0])  # the lowest index: argmax's pick
-            if rng is not None and tied.size > 1:
-                self.tied_searches += 1
-                self.tie_size_sum += tied.size
-                i = int(tied[rng.integers(tied.size)])
-            picked.append(i)
-            return i
+        def tie_break(tied: np.ndarray) -> int:
+            if rng is None:
+                return int(tied[0])  # the lowest index: argmax's pick
+            self.tied_searches += 1
+            self.tie_size_sum += tied.size
+            return int(tied[rng.integers(tied.size)])
 
-        self.index.nearest_many(self, targets, None if slots is None else np.asarray(slots), pick, exclude)
+        picked = self.index.nearest_many(self, targets, tie_break, exclude)
+        self.searches += len(picked)
         return picked
 
     def untried_probs(self, i: int) -> np.ndarray:

@@ -9,312 +9,127 @@ Equal best scores (equal features) tie and are broken by the caller (the forest'
 log-softmax cosine (tested: identical forests); a float32 scan rounds scores that differ by less
 than ~1e-7 to the same value (or to the wrong order), and the index then gives the float64 nearest.
 
-Structure (Bentley-Saxe's logarithmic method over the forest's append-only node order):
-  blocks  static scipy cKDTrees over contiguous node ranges [start, stop), built over the nodes valid
-          at build time; two blocks of the same level merge into one of the next, so there are
-          O(log(N / T)) of them and each node is rebuilt O(log(N / T)) times
-  tail    the newest < 2T nodes [built, n), scored exactly (their float64 points kept incrementally)
-Nodes invalidated later stay in their block's tree and are filtered on the forest's key
-(`key[:, -1]`, the invalid bias); the nodes of rollouts in progress come as `exclude`.
-A node once invalid never becomes valid again, so a block never misses a node that can still win.
-
-A search takes each block's k nearest points, keeps the valid ones, and scores them and the tail.
-A block is *complete* when its k-th point lies beyond the best score's distance (+ rounding slack:
-no unseen point can tie or beat it) or it has no more points; an incomplete block is asked again
-with 4k, for points within that distance only. Targets come in batches (the explorer draws
-tree.target_batch at once): every block is asked for the next WINDOW of them in one call per block,
-and their candidates are scored once per window (`_merge`), so a search is a few array operations;
-`nearest_many` answers the lockstep path's several rollout starts together, excluding the nodes of
-rollouts in progress. Exhausted nodes pile up where targets keep pointing, so a block that
-completions keep asking again is rebuilt over its valid nodes (COMPACT, in `update`).
+The structure is one dynamic k-d tree, compiled with numba (kdtree.py): new nodes are inserted as the
+forest grows, nodes the forest invalidates later leave it lazily, and a re-embedding (new weights) or a
+restore rebuilds it. Searches run in batches: `nearest_many` answers the lockstep path's several rollout
+starts in one compiled call, excluding the nodes of rollouts in progress and each start from the ones
+after it; a tie comes back to Python so the forest's random generator breaks it exactly as the scan's does.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-INVALID = -1e29  # key[:, -1] at or below this: an invalid node
-K0 = 16  # points asked of each block per search
-COMPACT = 0.25  # a block is rebuilt over its valid nodes when completions asked it for this share of its size
-WINDOW = 128  # target slots a prefetch covers: candidates asked for long before their search go stale
-TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in different orders
-SLACK = 1e-12  # rounding of float64 scores and tree distances, relative to 1 + |t|^2 + |f|^2
-
-
-class _Block:
-    __slots__ = ("start", "stop", "level", "tree", "ids", "sq_max", "cand", "pts", "kth", "cand_lo", "work")
-
-    def __init__(self, start, stop, level, tree, ids, sq_max):
-        self.start, self.stop, self.level, self.tree, self.ids = start, stop, level, tree, ids
-        self.sq_max = sq_max  # the largest |point|^2 in the block (rounding slack)
-        self.cand = self.pts = self.kth = None  # prefetched: node ids (m, k), points (m, k, d), k-th d^2 (m,)
-        self.cand_lo = 0  # first target slot the prefetch covers
-        self.work = 0  # points asked of it by completions since it was built (compaction: see `update`)
-
-    @property
-    def size(self) -> int:
-        return len(self.ids)
+LEAF = 32  # points per leaf before it splits
 
 
 class KDTreeIndex:
-    def __init__(self, *, feat_dim: int, cosine: bool, tail: int = 2048, leafsize: int = 16):
+    def __init__(self, *, feat_dim: int, cosine: bool, leaf_size: int = LEAF):
+        from rrt_ray.tree import kdtree  # numba compiles (or loads its cache) only where the index is used
+
+        self._k = kdtree
         self.feat_dim = feat_dim
         self.cosine = cosine
-        self.tail = int(tail)
-        self.leafsize = leafsize
-        self.blocks: list[_Block] = []
-        self.built = 0  # nodes [0, built) are in blocks
-        self._targets: np.ndarray | None = None  # the prefetched batch, as tree points
-        self._slot = 0
-        self.rebuilt_nodes = 0  # nodes (re)inserted into trees, for the benchmark
-        self.requeries = 0  # block queries beyond the prefetched k (incomplete blocks)
-        self._tail_buf = np.zeros((256, feat_dim))  # the tail's float64 points (grown as needed)
-        self._tail_from = self._tail_upto = 0
-        self._merged: tuple | None = None  # the blocks' prefetch side by side, scored (see _merge)
-        self._mark, self._marked_ids = np.zeros(0, bool), np.zeros(0, np.int64)  # see _marked
+        self.leaf_size = int(leaf_size)
+        self._mark = np.zeros(0, bool)  # the excluded nodes of the current search (see nearest_many)
+        self._cand_ids, self._cand_sc = np.zeros(256, np.int64), np.zeros(256)
+        self._stack = np.zeros(1024, np.int64)
+        self._picks = np.zeros(64, np.int64)
+        self.reset()
 
     # -- maintenance ---------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget every block (after a re-embedding or a restore): rebuilt at the next search."""
-        self.blocks = []
-        self.built = 0
-        self._merged = None
-        self._tail_from = self._tail_upto = -1  # the tail's points are stale too
-
-    def _points(self, forest, ids: np.ndarray) -> np.ndarray:
-        pts = forest.search_features(ids)  # float64
-        if self.cosine:
-            norm = np.sqrt((pts * pts).sum(1))
-            pts /= np.where(norm > 0, norm, 1.0)[:, None]
-        return pts
-
-    def _build(self, forest, start: int, stop: int, level: int) -> _Block:
-        ids = start + np.flatnonzero(forest.valid_mask(start, stop))
-        pts = self._points(forest, ids)
-        sq_max = float((pts * pts).sum(1).max()) if len(ids) else 0.0
-        tree = cKDTree(pts, leafsize=self.leafsize, balanced_tree=False, compact_nodes=False) if len(ids) else None
-        self.rebuilt_nodes += len(ids)
-        block = _Block(start, stop, level, tree, ids, sq_max)
-        self._prefetch_block(block, self._slot)
-        self._merged = None
-        return block
+        """Forget every point (after a re-embedding or a restore): the tree is rebuilt at the next search."""
+        self.nodes = np.zeros((64, self._k.N_COLS), np.int64)
+        self.box = np.zeros((64, 2, self.feat_dim))
+        self.ids = np.zeros(8 * self.leaf_size, np.int64)
+        self.pts = np.zeros((8 * self.leaf_size, self.feat_dim))
+        self.meta = self._k.new_meta(self.leaf_size)
+        self.fmeta = np.zeros(1)
+        self.indexed = 0  # nodes [0, indexed) have been offered to the tree (the valid ones went in)
 
     def update(self, forest) -> None:
-        """Move whole tails of T nodes into blocks, merging blocks of equal level; compact worn blocks.
-
-        Exhausted nodes gather where the random targets keep pointing (the reachable set's edge), and a
-        block's k nearest points there are all invalid: every search then asks again with a larger k. A
-        block asked for COMPACT x its size in such completions is rebuilt over its valid nodes, which costs
-        about what those completions did and empties the region again."""
-        for i, b in enumerate(self.blocks):
-            if b.work > COMPACT * b.size:
-                self.blocks[i] = self._build(forest, b.start, b.stop, b.level)
+        """Insert the nodes added since the last call that are valid now (and have finite features)."""
         n = forest.n_nodes
-        if not self.blocks and self.built == 0 and n >= 2 * self.tail:  # a fresh (re)build: one big block
-            stop = n - n % self.tail
-            self.blocks.append(self._build(forest, 0, stop, int(np.log2(stop // self.tail))))
-            self.built = stop
-        while n - self.built >= 2 * self.tail:
-            self.blocks.append(self._build(forest, self.built, self.built + self.tail, 0))
-            self.built += self.tail
-            while len(self.blocks) >= 2 and self.blocks[-1].level == self.blocks[-2].level:
-                b, a = self.blocks.pop(), self.blocks.pop()
-                self.blocks.append(self._build(forest, a.start, b.stop, a.level + 1))
+        while self.indexed < n:
+            self.indexed = self._k.insert_nodes(self.nodes, self.box, self.ids, self.pts, self.meta, self.fmeta,
+                                                forest.key, self.indexed, n, self.cosine)
+            if self.indexed < n:
+                self._grow(n - self.indexed)
+
+    def _grow(self, more: int) -> None:
+        """Room for `more` points beyond what is used (x1.5: amortised O(1) per point, a third unused at most)."""
+        k, leaf = self._k, self.leaf_size
+        rows = max(len(self.nodes) * 3 // 2, int(self.meta[k.USED]) + 4 * more // leaf + 64)
+        self.nodes = _grown(self.nodes, rows)
+        self.box = _grown(self.box, rows)
+        slots = max(len(self.ids) * 3 // 2, int(self.meta[k.ARENA]) + 2 * more + 4 * leaf)
+        self.ids = _grown(self.ids, slots)
+        self.pts = _grown(self.pts, slots)
 
     def nbytes(self) -> int:
-        """Bytes the index holds: per block its tree (points, indices, nodes with boxes) and node ids."""
-        total = self._tail_buf.nbytes + self._mark.nbytes
-        for b in self.blocks:
-            total += b.ids.nbytes
-            if b.tree is not None:
-                total += b.tree.data.nbytes + b.tree.indices.nbytes + b.tree.size * (72 + 16 * b.tree.m)
-        return total
+        """Bytes the index holds: the node table with its cells, the arena of leaf points, the buffers."""
+        return sum(a.nbytes for a in (self.nodes, self.box, self.ids, self.pts, self._mark,
+                                      self._cand_ids, self._cand_sc, self._stack))
 
-    # -- prefetch ------------------------------------------------------------------------------
-    def _point(self, t: np.ndarray) -> np.ndarray:
-        """Target feature(s) as tree points: unit vectors for the cosine metrics."""
-        t = np.asarray(t, np.float64)
-        return t / np.sqrt((t * t).sum(-1, keepdims=True)) if self.cosine else t
-
-    def prefetch(self, targets: np.ndarray) -> None:
-        """The next searches are for these targets, in order (slots 0, 1, ...)."""
-        self._targets = self._point(targets)
-        self._slot = 0
-        self._merged = None
-        for b in self.blocks:
-            self._prefetch_block(b, 0)
-
-    def _prefetch_block(self, b: _Block, lo: int, span: int = WINDOW) -> None:
-        b.cand = None
-        if b.tree is None or self._targets is None or lo >= len(self._targets):
-            return
-        k = min(K0, b.size)
-        d, j = b.tree.query(self._targets[lo:lo + span], k=k)
-        j = j.reshape(len(j), k)
-        b.cand, b.pts, b.kth, b.cand_lo = b.ids[j], b.tree.data[j], d.reshape(len(d), k)[:, -1] ** 2, lo
-
-    def _merge(self, blocks: list[_Block], slots: np.ndarray) -> tuple | None:
-        """(first slot, candidates (m, c), their float64 scores (m, c), k-th distances (m, blocks), blocks that
-        hold at most K0 points) over target slots [first, first + m) that every block's prefetch covers and
-        that include `slots`, asking the blocks afresh if need be. Built once per window of targets and per
-        new block, so a search only re-checks validity. None when the slots are not in the batch."""
-        m = self._merged
-        if m is None or not (m[0] <= slots[0] and slots[-1] < m[0] + len(m[1])):
-            if self._targets is None or slots[-1] >= len(self._targets):
-                return None
-            if not all(b.cand is not None and b.cand_lo <= slots[0] and slots[-1] < b.cand_lo + len(b.cand)
-                       for b in blocks):
-                for b in blocks:
-                    self._prefetch_block(b, int(slots[0]), max(WINDOW, len(slots)))
-            lo = max(b.cand_lo for b in blocks)
-            hi = min(b.cand_lo + len(b.cand) for b in blocks)
-            tp = self._targets[lo:hi, None, :]
-            pts = np.concatenate([b.pts[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1)
-            m = self._merged = (
-                lo, np.concatenate([b.cand[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1),
-                self._scores(pts, tp, tp), np.stack([b.kth[lo - b.cand_lo:hi - b.cand_lo] for b in blocks], axis=1),
-                np.array([K0 >= b.size for b in blocks], bool))
-        return m
-
-    def _tail_points(self, forest) -> np.ndarray:
-        n = forest.n_nodes
-        if self._tail_from != self.built:
-            self._tail_from = self._tail_upto = self.built
-        if self._tail_upto < n:
-            lo, need = self._tail_upto - self.built, n - self.built
-            if need > len(self._tail_buf):
-                grown = np.zeros((2 * need, self.feat_dim))
-                grown[:lo] = self._tail_buf[:lo]
-                self._tail_buf = grown
-            self._tail_buf[lo:need] = self._points(forest, np.arange(self._tail_upto, n))
-            self._tail_upto = n
-        return self._tail_buf[: n - self.built]
+    def stats(self) -> dict[str, int]:
+        """For the benchmark and tests: tree nodes, depth, points held, and points inserted and removed
+        (invalidated, found by searches) since the last rebuild."""
+        k, used = self._k, int(self.meta[self._k.USED])
+        root = int(self.meta[k.ROOT])
+        return {"nodes": used, "depth": int(self.nodes[:used, k.DEPTH].max()) if used else 0,
+                "points": int(self.nodes[root, k.COUNT]) if root >= 0 else 0,
+                "inserted": int(self.meta[k.INSERTED]), "removed": int(self.meta[k.REMOVED])}
 
     # -- search --------------------------------------------------------------------------------
-    def _scores(self, pts: np.ndarray, tp: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """float64 scores of points (..., d) against targets broadcast to them: cosine, or 2 <f, t> - |f|^2."""
-        if self.cosine:
-            return _dot(pts, tp)
-        return 2.0 * _dot(pts, t) - _dot(pts, pts)
-
-    def _tail_scores(self, tpts: np.ndarray, tp_all: np.ndarray, t_all: np.ndarray) -> np.ndarray:
-        """(m, tail) scores in one BLAS product per term (its order of operations differs from _dot's by
-        rounding only: ties are taken within TIE of the best score)."""
-        if self.cosine:
-            return tp_all @ tpts.T
-        return 2.0 * (t_all @ tpts.T) - (tpts * tpts).sum(1)
-
-    def _edge(self, best: float, tt: float) -> float:
-        """Squared tree distance within which every point scoring >= best lies."""
-        return (2.0 - 2.0 * best if self.cosine else tt - best) + SLACK * (1.0 + tt + self._sq_max)
-
-    def nearest_many(self, forest, targets: np.ndarray, slots: np.ndarray | None, pick, exclude=()) -> int:
-        """Search for each target in turn, excluding the nodes in `exclude` and those picked for the ones before it.
-
-        pick(tied) -> node: the forest's tie-break over the sorted tie set. Returns how many targets were
-        answered: fewer than given when one has no valid node left (the caller adds a root for it)."""
-        if slots is not None:
-            self._slot = int(slots[0])
+    def nearest_many(self, forest, targets: np.ndarray, tie_break, exclude=()) -> list[int]:
+        """The nearest valid node of each target in turn, never one in `exclude` nor one picked for the
+        targets before it. tie_break(tied) -> node: the forest's choice among a sorted tie set of several.
+        Stops before the first target with no valid node left (the caller adds a root): the list may be
+        shorter than the targets."""
+        k = self._k
         self.update(forest)
-        key, n, built = forest.key, forest.n_nodes, self.built
         m = len(targets)
-        t_all = np.asarray(targets, np.float64)
-        tp_all = self._point(t_all)
-        tt_all = (t_all * t_all).sum(1)
-        blocks = [b for b in self.blocks if b.tree is not None]
-        self._sq_max = max([b.sq_max for b in blocks], default=0.0)
-        merged = self._merge(blocks, np.asarray(slots)) if blocks and slots is not None else None
-        pre = merged is not None
-        if pre:
-            rows = np.asarray(slots) - merged[0]
-            cand, sc, kth, full = merged[1][rows], merged[2][rows], merged[3][rows], merged[4]
-            sc[key[cand, -1] <= INVALID] = -np.inf
-        picked: list[int] = [int(e) for e in exclude]
-        if picked and pre:
-            sc[self._marked(n, picked)[cand]] = -np.inf
-        tpts = self._tail_points(forest)
-        tail = self._tail_scores(tpts, tp_all, t_all)
-        tail[:, key[built:n, -1] <= INVALID] = -np.inf
-        if picked:
-            late = np.asarray(picked, np.int64)
-            tail[:, late[late >= built] - built] = -np.inf
-        for r in range(m):
-            t, tp, tt = t_all[r], tp_all[r], float(tt_all[r])
-            tr = tail[r]
-            if pre:
-                c, s = cand[r], sc[r]
-                best = max(float(s.max()), float(tr.max()) if len(tr) else -np.inf)
-                if not (full | (kth[r] > self._edge(best, tt))).all():
-                    c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked, int(slots[r]))
-            elif blocks:
-                c, s, best = self._complete(forest, blocks, t, tp, tt, tr, picked)
-            else:
-                c, s = np.zeros(0, np.int64), np.zeros(0)
-                best = float(tr.max()) if len(tr) else -np.inf
-            if best == -np.inf:
-                return r
-            edge = best - TIE * (1.0 + abs(best))  # equal points scored by different routes: rounding apart
-            tied = np.concatenate((c[s >= edge], built + np.flatnonzero(tr >= edge)))
-            p = int(pick(tied if len(tied) == 1 else np.unique(tied)))
-            picked.append(p)
-            if r + 1 < m:  # the later targets of this batch must not start where this rollout started
-                if p >= built:
-                    tail[r + 1:, p - built] = -np.inf
-                elif pre:
-                    rest = sc[r + 1:]
-                    rest[cand[r + 1:] == p] = -np.inf
-        return m
-
-    def _marked(self, n: int, nodes: list[int]) -> np.ndarray:
-        """A boolean mask over the forest's nodes, True at `nodes` (np.isin sorts: slow on a few ids)."""
+        if self.meta[k.ROOT] < 0 or not m:
+            return []
+        n = forest.n_nodes
+        t_all = np.asarray(targets, np.float64).reshape(m, self.feat_dim)
         if len(self._mark) < n:
             self._mark = np.zeros(2 * n, bool)
-        self._mark[self._marked_ids] = False
-        self._marked_ids = np.asarray(nodes, np.int64)
-        self._mark[self._marked_ids] = True
-        return self._mark
+        if len(self._picks) < m:
+            self._picks = np.zeros(2 * m, np.int64)
+        mark, picks = self._mark, self._picks
+        exclude = np.asarray(exclude, np.int64)
+        mark[exclude] = True
+        r = 0
+        try:
+            while r < m:
+                r, ties = k.nearest(self.nodes, self.box, self.ids, self.pts, self.meta, self.fmeta, forest.key, mark,
+                                    t_all, self.cosine, r, self._cand_ids, self._cand_sc, self._stack, picks)
+                if ties == k.MORE_CANDIDATES:
+                    self._cand_ids, self._cand_sc = np.zeros(2 * len(self._cand_ids), np.int64), np.zeros(2 * len(self._cand_sc))
+                elif ties == k.DEEPER_STACK:
+                    self._stack = np.zeros(2 * len(self._stack), np.int64)
+                elif ties == k.NO_VALID:
+                    break
+                elif r < m:  # several nodes tie: the forest's random generator breaks it
+                    picks[r] = p = int(tie_break(self._cand_ids[:ties].copy()))
+                    mark[p] = True
+                    r += 1
+            return picks[:r].tolist()
+        finally:
+            mark[exclude] = False
+            mark[picks[:r]] = False
 
-    def _complete(self, forest, blocks, t, tp, tt, tr, picked, slot=None):
-        """One search with direct block queries, k grown until every block is complete. With `slot`, each
-        block's prefetched candidates for that target slot are the first answer: only incomplete blocks
-        are asked again."""
-        key = forest.key
-        ks = [min(K0, b.size) for b in blocks]
-        if slot is None:
-            got = [self._query(b, tp, k) for b, k in zip(blocks, ks)]
-        else:
-            got = [(b.cand[slot - b.cand_lo], b.pts[slot - b.cand_lo], b.kth[slot - b.cand_lo]) for b in blocks]
-        while True:
-            c = np.concatenate([g[0] for g in got])
-            s = self._scores(np.concatenate([g[1] for g in got]), tp, t)
-            s[(key[c, -1] <= INVALID) | (self._marked(forest.n_nodes, picked)[c] if picked else False)] = -np.inf
-            best = max(float(s.max()) if len(s) else -np.inf, float(tr.max()) if len(tr) else -np.inf)
-            edge = self._edge(best, tt)
-            redo = [i for i, b in enumerate(blocks) if ks[i] < b.size and not got[i][2] > edge]
-            if not redo:
-                return c, s, best
-            bound = np.sqrt(edge) * (1.0 + 1e-9)  # every point that can tie or beat `best` lies within
-            for i in redo:
-                ks[i] = min(4 * ks[i], blocks[i].size)
-                blocks[i].work += ks[i]
-                got[i] = self._query(blocks[i], tp, ks[i], bound)
-
-    def _query(self, b: _Block, tp: np.ndarray, k: int, bound: float = np.inf):
-        """(node ids, points, squared distance of the k-th) of the block's k points nearest the target, of
-        those within `bound`; fewer than k within it: the block holds no other point there (k-th = inf)."""
-        self.requeries += 1
-        d, j = b.tree.query(tp, k=k, distance_upper_bound=bound)
-        d, j = np.atleast_1d(d), np.atleast_1d(j)
-        if not np.isfinite(d[-1]):
-            keep = j < b.tree.n
-            return b.ids[j[keep]], b.tree.data[j[keep]], np.inf
-        return b.ids[j], b.tree.data[j], float(d[-1]) ** 2
+    def ties(self, forest, target: np.ndarray, exclude=()) -> np.ndarray:
+        """The whole tie set of one search (sorted node ids; empty when no node is valid), for tests and
+        benchmarks: what `nearest_many` hands to tie_break when it holds several."""
+        tied = []
+        got = self.nearest_many(forest, np.asarray(target)[None], lambda t: tied.append(t) or int(t[0]), exclude)
+        return tied[0] if tied else np.asarray(got, np.int64)
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """sum_i a[..., i] * b[..., i], left to right (no BLAS: its order depends on the shapes)."""
-    acc = a[..., 0] * b[..., 0]
-    for i in range(1, a.shape[-1]):
-        acc = acc + a[..., i] * b[..., i]
-    return acc
+def _grown(a: np.ndarray, rows: int) -> np.ndarray:
+    out = np.zeros((rows,) + a.shape[1:], a.dtype)
+    out[: len(a)] = a
+    return out

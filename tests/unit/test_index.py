@@ -13,9 +13,15 @@ from tests.conftest import random_weights
 METRICS = ["cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state"]
 
 
-def grow_pair(env_id, metric, batch, n=3000, tail=128, **tree):
-    """An exact-scan explorer and a kdtree one (a small tail: many blocks and merges), same seed,
-    same weights, a weight sync (re-embedding) half-way."""
+def small_leaves(ex, leaf=4):
+    """Leaves of a few points: a deep tree, many splits, early growth of every array, at test sizes."""
+    ex.forest.index.leaf_size = leaf
+    ex.forest.index.reset()
+
+
+def grow_pair(env_id, metric, batch, n=3000, leaf=4, **tree):
+    """An exact-scan explorer and a kdtree one (small leaves: a deep tree), same seed, same weights, a
+    weight sync (re-embedding: a rebuild) half-way."""
     env = make_env(Config(env={"id": env_id}).env)
     w1 = random_weights(env.obs_dim, env.n_actions, seed=1)
     w2 = random_weights(env.obs_dim, env.n_actions, seed=2)
@@ -26,7 +32,7 @@ def grow_pair(env_id, metric, batch, n=3000, tail=128, **tree):
         cfg = Config(env={"id": env_id}, tree=dict(tree, n_samples=n, rollout_batch=batch, metric=metric, search=search))
         ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=3, weights=w1)
         if ex.forest.index is not None:
-            ex.forest.index.tail = tail
+            small_leaves(ex, leaf)
         ex.grow(n // 2)
         ex.set_weights(1, w2)
         ex.grow(n - n // 2)
@@ -46,7 +52,7 @@ def test_kdtree_forest_equals_exact_forest(env_id, metric, batch):
     exact, kd = grow_pair(env_id, metric, batch, score_dtype="float64")
     a, b = exact.forest, kd.forest
     n = a.n_nodes
-    assert n == b.n_nodes and len(kd.forest.index.blocks) >= 2
+    assert n == b.n_nodes and kd.forest.index.stats()["depth"] >= 8
     for name in ("parent", "action", "tried", "state", "key"):
         np.testing.assert_array_equal(getattr(a, name)[:n], getattr(b, name)[:n])
     assert (a.searches, a.tied_searches, a.tie_size_sum) == (b.searches, b.tied_searches, b.tie_size_sum)
@@ -55,7 +61,7 @@ def test_kdtree_forest_equals_exact_forest(env_id, metric, batch):
 @pytest.mark.parametrize("metric", METRICS)
 @pytest.mark.parametrize("env_id", ["MountainCar-v0", "CartPole-v1"])
 def test_kdtree_is_the_float64_nearest(env_id, metric):
-    """On grown forests (blocks, invalid nodes, lockstep exclusions done): the index's tie set is the valid
+    """On grown forests (invalid nodes, lockstep exclusions done): the index's tie set is the valid
     nodes of best float64 score (brute_force_nearest's metric); mostly the float32 scan's pick too."""
     _, kd = grow_pair(env_id, metric, 8, n=4000)
     f = kd.forest
@@ -64,8 +70,7 @@ def test_kdtree_is_the_float64_nearest(env_id, metric):
     feats = f.key[: f.n_nodes, :-1].astype(np.float64)
     agree = 0
     for t in kd._targets[:200]:
-        got = []
-        f.index.nearest_many(f, t[None], None, lambda tied: got.append(tied) or int(tied[0]))
+        got = [f.index.ties(f, t)]
         t64 = t.astype(np.float64)
         with np.errstate(invalid="ignore"):  # invalid rows are zero vectors
             m = guidance.cosine(feats, t64[None]) if metric in guidance.COSINE else -((feats - t64) ** 2).sum(1)
@@ -89,15 +94,14 @@ def test_kdtree_ties_and_validity_against_brute_force(rng):
         if rng.random() < 0.4:
             f.terminated[i] = True
             f._invalidate(i)
-    idx = KDTreeIndex(feat_dim=2, cosine=False, tail=256)
+    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
     for t in rng.uniform(-0.2, 1.2, size=(200, 2)).astype(np.float32):
         q = f._query
         q[:-1] = t
         q[:-1] *= f.scale
         scores = f.key[: f.n_nodes] @ q
         tied = np.flatnonzero(scores == scores.max())
-        got = []
-        idx.nearest_many(f, t[None], None, lambda ties: got.append(ties) or int(ties[0]))
+        got = [idx.ties(f, t)]
         np.testing.assert_array_equal(got[0], tied)  # equal features tie in float32 and in float64 alike
         ref = guidance.brute_force_nearest("euclidean_state", f.key[: f.n_nodes, :-1], f.valid_mask(), t)
         assert np.allclose(f.key[ref, :-1], f.key[tied[0], :-1])
@@ -117,8 +121,82 @@ def test_kdtree_checkpoint_round_trip():
                                                    "metric": "cosine_softmax_q"})
     env = make_env(cfg.env)
     again = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=3, weights=random_weights(env.obs_dim, env.n_actions, seed=2))
-    again.forest.index.tail = 128
+    small_leaves(again)
     again.set_state(state)
     a, b = kd.grow(600), again.grow(600)
     np.testing.assert_array_equal(a.parent, b.parent)
     np.testing.assert_array_equal(a.action, b.action)
+
+
+def roots_forest(points: np.ndarray) -> Forest:
+    """An exact-scan forest (the reference) whose nodes are roots at `points` (euclidean_state features)."""
+    f = Forest(state_dim=points.shape[1], obs_dim=points.shape[1], n_actions=3, metric="euclidean_state",
+               score_dtype="float64", capacity=len(points))
+    for p in points:
+        f.add_root(p, p.astype(np.float32), np.ones(3, np.float32) / 3, p)
+    return f
+
+
+def float64_ties(f: Forest, t: np.ndarray, excluded=()) -> np.ndarray:
+    """The valid, not excluded nodes nearest t in float64 (within the index's tie rounding)."""
+    m = -((f.key[: f.n_nodes, :-1].astype(np.float64) - t) ** 2).sum(1)
+    m[~f.valid_mask()] = -np.inf
+    m[list(excluded)] = -np.inf
+    return np.flatnonzero(m >= m.max() - 1e-12 * (1 + abs(m.max())))
+
+
+def test_kdtree_drops_nodes_invalidated_after_insertion(rng):
+    """Nodes the forest invalidates after the index holds them never win, and searches move them out."""
+    f = roots_forest(rng.uniform(0, 1, size=(4000, 2)))
+    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
+    idx.update(f)  # the tree over all 4,000 nodes
+    for i in rng.choice(4000, size=3000, replace=False):
+        f.terminated[i] = True
+        f._invalidate(i)
+    for t in rng.uniform(-0.1, 1.1, size=(300, 2)):
+        got = idx.ties(f, t)
+        np.testing.assert_array_equal(got, float64_ties(f, t))
+    assert 0 < idx.stats()["removed"] <= 3000
+    assert idx.stats()["points"] == 4000 - idx.stats()["removed"]
+
+
+def test_kdtree_grows_its_root_and_stays_shallow_on_sorted_inserts(rng):
+    """A forest growing outward in order (the reachable set's edge moving) and points far outside the
+    first cell: the root grows, the depth stays logarithmic (cell-midpoint splits), answers stay exact."""
+    f = Forest(state_dim=2, obs_dim=2, n_actions=3, metric="euclidean_state", score_dtype="float64")
+    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
+    line = np.stack([np.linspace(0, 1, 20000), np.linspace(0, 0.5, 20000) ** 2], axis=1)
+    far = rng.normal(0, 1e6, size=(50, 2))
+    for chunk in (*np.array_split(line, 40), far):
+        for p in chunk:
+            f.add_root(p, p.astype(np.float32), np.ones(3, np.float32) / 3, p)
+        idx.update(f)
+    assert idx.stats()["points"] == f.n_nodes
+    assert idx.stats()["depth"] < 60  # a data-median split would chain: ~20000 / 8 levels
+    for t in np.concatenate([rng.uniform(-0.5, 1.5, size=(200, 2)), rng.normal(0, 1e6, size=(50, 2))]):
+        got = idx.ties(f, t)
+        np.testing.assert_array_equal(got, float64_ties(f, t))
+
+
+def test_kdtree_returns_every_duplicate_and_respects_exclusions(rng):
+    """600 copies of one point (more than a leaf, more than the tie buffer): all of them tie; excluded
+    nodes and the picks of earlier targets in the batch never come back."""
+    pts = np.concatenate([np.full((600, 2), 0.25), rng.uniform(0, 1, size=(400, 2))])
+    f = roots_forest(pts)
+    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
+    np.testing.assert_array_equal(idx.ties(f, np.array([0.25, 0.25])), np.arange(600))
+    np.testing.assert_array_equal(idx.ties(f, np.array([0.25, 0.25]), exclude=range(0, 600, 2)), np.arange(1, 600, 2))
+    targets = np.concatenate([rng.uniform(0, 1, size=(30, 2)), np.full((3, 2), 0.25)])
+    picks = idx.nearest_many(f, targets, lambda tied: int(tied[-1]), exclude=[5, 7, 599])
+    assert len(picks) == len(targets) and picks[-3:] == [598, 597, 596]
+    taken = {5, 7, 599}
+    for t, p in zip(targets, picks):
+        assert p in float64_ties(f, t, excluded=taken)
+        taken.add(p)
+
+
+def test_kdtree_skips_non_finite_features():
+    f = roots_forest(np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, np.inf], [0.9, 0.9]]))
+    idx = KDTreeIndex(feat_dim=2, cosine=False)
+    assert idx.nearest_many(f, np.array([[1.0, 1.0], [1.0, 1.0]]), None) == [3, 0]
+    assert idx.stats()["points"] == 2

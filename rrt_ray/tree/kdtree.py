@@ -1,0 +1,414 @@
+"""Compiled kernels of the nearest-node index (tree.search = kdtree; the Python side is index.py).
+
+A dynamic k-d tree over float64 points: every tree node owns a box (its cell); an internal node splits
+its cell at the midpoint of the longest side (cell midpoints, not data medians: a forest that grows
+outward in sorted order would otherwise grow a chain, one level per leaf); a leaf keeps its points in a
+region of the arena, ids and coordinates side by side, so a leaf scan reads contiguous memory; a region
+doubles from MIN_REGION slots as its leaf fills (freed regions are reused, per size, through free lists kept
+in the free regions themselves). An insert walks down to its leaf and splits it when it holds `leaf` points;
+a point outside the root's cell grows the root.
+
+Removal is lazy. The forest invalidates nodes (exhausted, terminal) without telling the index: a search
+reads a point's validity in the forest's keys only when the point's score could still win, and moves an
+invalid point out of its leaf (a node never becomes valid again until a rebuild). Exhausted regions, where
+the random targets keep pointing, so empty themselves, and a subtree whose count is 0 is never entered.
+
+Every kernel that allocates checks for room before each step that allocates and returns early when there
+is none, leaving the tree whole: the caller grows the arrays and calls again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# columns of the node table (int64)
+C0, C1, PARENT, AXIS, COUNT, START, CAP, DEPTH = range(8)
+N_COLS = 8
+# meta (int64): the root (-1: none yet), node rows used, arena slots used, leaf size, points inserted and
+# removed since the last rebuild, then the heads of the free lists of regions of MIN_REGION, 2 MIN_REGION,
+# ... slots (-1: empty)
+ROOT, USED, ARENA, LEAF, INSERTED, REMOVED, FREE0 = range(7)
+N_META = 7 + 16
+MIN_REGION = 4
+SQMAX = 0  # fmeta (float64): the largest |point|^2 inserted (the rounding slack of scores)
+
+INVALID = -1e29  # key[:, -1] at or below this: an invalid node
+TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in different orders
+SLACK = 1e-12  # rounding of float64 scores and box distances, relative to 1 + |t|^2 + max |f|^2
+MAX_DEPTH = 400  # a leaf this deep grows its region instead of splitting (near-equal points)
+
+NO_ROOM, NO_VALID, MORE_CANDIDATES, DEEPER_STACK = -1, 0, -2, -3
+
+
+@njit(cache=True)
+def _new_node(nodes, box, meta, parent, depth):
+    i = meta[USED]
+    meta[USED] += 1
+    nodes[i, C0] = -1
+    nodes[i, C1] = -1
+    nodes[i, PARENT] = parent
+    nodes[i, AXIS] = -1
+    nodes[i, COUNT] = 0
+    nodes[i, START] = -1
+    nodes[i, CAP] = 0
+    nodes[i, DEPTH] = depth
+    return i
+
+
+@njit(cache=True)
+def _room(nodes, ids, meta, n_nodes, slots):
+    return meta[USED] + n_nodes <= nodes.shape[0] and meta[ARENA] + slots <= ids.shape[0]
+
+
+@njit(cache=True)
+def _region_cap(n):
+    cap = MIN_REGION
+    while cap < n:
+        cap *= 2
+    return cap
+
+
+@njit(cache=True)
+def _size_class(meta, cap):
+    """The free list of regions of `cap` slots, or -1 (regions above the leaf size, rare: not reused)."""
+    c, size = 0, MIN_REGION
+    while size < cap:
+        size *= 2
+        c += 1
+    return c if cap <= meta[LEAF] and FREE0 + c < N_META else -1
+
+
+@njit(cache=True)
+def _take_region(meta, ids, cap):
+    c = _size_class(meta, cap)
+    if c >= 0 and meta[FREE0 + c] >= 0:
+        s = meta[FREE0 + c]
+        meta[FREE0 + c] = ids[s]  # a free region's first slot holds the next free region
+        return s
+    s = meta[ARENA]
+    meta[ARENA] += cap
+    return s
+
+
+@njit(cache=True)
+def _give_region(meta, ids, start, cap):
+    c = _size_class(meta, cap)
+    if c >= 0:
+        ids[start] = meta[FREE0 + c]
+        meta[FREE0 + c] = start
+
+
+def new_meta(leaf):
+    meta = np.zeros(N_META, np.int64)
+    meta[ROOT] = -1
+    meta[LEAF] = leaf
+    meta[FREE0:] = -1
+    return meta
+
+
+@njit(cache=True)
+def _feature(key, i, cosine, x):
+    """Node i's point in x (float64; a unit vector for the cosine metrics): False when the node is invalid
+    or its feature is not finite (it never enters the tree)."""
+    last = key.shape[1] - 1
+    if key[i, last] <= INVALID:
+        return False
+    sq = 0.0
+    for j in range(last):
+        x[j] = key[i, j]
+        sq += x[j] * x[j]
+    if cosine and sq > 0.0:
+        norm = np.sqrt(sq)
+        for j in range(last):
+            x[j] /= norm
+    for j in range(last):
+        if not np.isfinite(x[j]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def insert_nodes(nodes, box, ids, pts, meta, fmeta, key, start, stop, cosine):
+    """Insert forest nodes [start, stop) that are valid now; returns the first not inserted (stop: all;
+    fewer: out of room, call again with more). The first call sets the root's cell: the box of these
+    points, widened by half its largest side (points outside it later grow the root)."""
+    d = pts.shape[1]
+    x = np.empty(d)
+    if meta[ROOT] < 0:
+        lo, hi = np.full(d, np.inf), np.full(d, -np.inf)
+        for i in range(start, stop):
+            if _feature(key, i, cosine, x):
+                lo, hi = np.minimum(lo, x), np.maximum(hi, x)
+        if lo[0] > hi[0]:
+            return stop
+        pad = 0.5 * max((hi - lo).max(), 1e-6 * (1.0 + max(np.abs(lo).max(), np.abs(hi).max())))
+        r = _new_node(nodes, box, meta, -1, 0)
+        box[r, 0, :] = lo - pad
+        box[r, 1, :] = hi + pad
+        meta[ROOT] = r
+    for i in range(start, stop):
+        if _feature(key, i, cosine, x) and not _insert(nodes, box, ids, pts, meta, fmeta, i, x):
+            return i
+    return stop
+
+
+@njit(cache=True)
+def _grow_root(nodes, box, meta, x):
+    """Grow the root's cell until it holds x: False when there is no room for the next step."""
+    d = x.shape[0]
+    while True:
+        root = meta[ROOT]
+        a = -1
+        for j in range(d):
+            if x[j] < box[root, 0, j] or x[j] > box[root, 1, j]:
+                a = j
+                break
+        if a < 0:
+            return True
+        if meta[USED] + 2 > nodes.shape[0]:
+            return False
+        ext = box[root, 1, a] - box[root, 0, a]
+        top = _new_node(nodes, box, meta, -1, 0)
+        side = _new_node(nodes, box, meta, top, 1)
+        box[top, :, :] = box[root, :, :]
+        box[side, :, :] = box[root, :, :]
+        if x[a] < box[root, 0, a]:  # a new cell below the old one, at least as wide
+            box[top, 0, a] = x[a] - ext
+            box[side, 0, a] = x[a] - ext
+            box[side, 1, a] = box[root, 0, a]
+            nodes[top, C0], nodes[top, C1] = side, root
+        else:
+            box[top, 1, a] = x[a] + ext
+            box[side, 0, a] = box[root, 1, a]
+            box[side, 1, a] = x[a] + ext
+            nodes[top, C0], nodes[top, C1] = root, side
+        nodes[top, AXIS] = a
+        nodes[top, COUNT] = nodes[root, COUNT]
+        nodes[root, PARENT] = top
+        meta[ROOT] = top
+
+
+@njit(cache=True)
+def _make_room(nodes, box, ids, pts, meta, node, x):
+    """For a leaf whose region is full: a larger region while it holds fewer than `leaf` points, else a
+    split at its cell's midpoint (1: the caller walks down again), or a larger region when its points and
+    x are all equal or the cell can no longer be halved (0); -1: no room."""
+    d = pts.shape[1]
+    start, cnt, cap = nodes[node, START], nodes[node, COUNT], nodes[node, CAP]
+    a = 0
+    for j in range(1, d):
+        if box[node, 1, j] - box[node, 0, j] > box[node, 1, a] - box[node, 0, a]:
+            a = j
+    lo, hi = box[node, 0, a], box[node, 1, a]
+    mid = 0.5 * (lo + hi)
+    splittable = cnt >= meta[LEAF] and nodes[node, DEPTH] < MAX_DEPTH and lo < mid and mid < hi
+    if splittable:
+        differ = False
+        for s in range(start, start + cnt):
+            for j in range(d):
+                if pts[s, j] != x[j]:
+                    differ = True
+                    break
+            if differ:
+                break
+        splittable = differ
+    if not splittable:
+        grown = max(2 * cap, MIN_REGION)
+        if not _room(nodes, ids, meta, 0, grown):
+            return -1
+        s2 = _take_region(meta, ids, grown)
+        ids[s2:s2 + cnt] = ids[start:start + cnt]
+        pts[s2:s2 + cnt, :] = pts[start:start + cnt, :]
+        if cap:
+            _give_region(meta, ids, start, cap)
+        nodes[node, START], nodes[node, CAP] = s2, grown
+        return 0
+    n0 = 0
+    for s in range(start, start + cnt):
+        if pts[s, a] < mid:
+            n0 += 1
+    n1 = cnt - n0
+    need = (_region_cap(n0) if n0 else 0) + (_region_cap(n1) if n1 else 0)
+    if not _room(nodes, ids, meta, 2, need):
+        return -1
+    depth = nodes[node, DEPTH] + 1
+    c0 = _new_node(nodes, box, meta, node, depth)
+    c1 = _new_node(nodes, box, meta, node, depth)
+    box[c0, :, :] = box[node, :, :]
+    box[c1, :, :] = box[node, :, :]
+    box[c0, 1, a] = mid
+    box[c1, 0, a] = mid
+    for c, n in ((c0, n0), (c1, n1)):
+        if n:
+            nodes[c, CAP] = _region_cap(n)
+            nodes[c, START] = _take_region(meta, ids, nodes[c, CAP])
+    w0, w1 = nodes[c0, START], nodes[c1, START]
+    for s in range(start, start + cnt):
+        if pts[s, a] < mid:
+            ids[w0] = ids[s]
+            pts[w0, :] = pts[s, :]
+            w0 += 1
+        else:
+            ids[w1] = ids[s]
+            pts[w1, :] = pts[s, :]
+            w1 += 1
+    nodes[c0, COUNT], nodes[c1, COUNT] = n0, n1
+    _give_region(meta, ids, start, cap)
+    nodes[node, START], nodes[node, CAP] = -1, 0
+    nodes[node, AXIS], nodes[node, C0], nodes[node, C1] = a, c0, c1
+    return 1
+
+
+@njit(cache=True)
+def _insert(nodes, box, ids, pts, meta, fmeta, i, x):
+    """Insert point x as node i: False (and the tree unchanged but for room made) when out of room."""
+    d = x.shape[0]
+    if not _grow_root(nodes, box, meta, x):
+        return False
+    node = meta[ROOT]
+    while True:
+        while nodes[node, C0] >= 0:
+            c0 = nodes[node, C0]
+            node = c0 if x[nodes[node, AXIS]] < box[c0, 1, nodes[node, AXIS]] else nodes[node, C1]
+        if nodes[node, COUNT] < nodes[node, CAP]:
+            break
+        done = _make_room(nodes, box, ids, pts, meta, node, x)
+        if done < 0:
+            return False
+        if done == 0:
+            break
+    s = nodes[node, START] + nodes[node, COUNT]
+    ids[s] = i
+    pts[s, :] = x
+    p = node
+    while p >= 0:
+        nodes[p, COUNT] += 1
+        p = nodes[p, PARENT]
+    sq = 0.0
+    for j in range(d):
+        sq += x[j] * x[j]
+    if sq > fmeta[SQMAX]:
+        fmeta[SQMAX] = sq
+    meta[INSERTED] += 1
+    return True
+
+
+@njit(cache=True)
+def _score(pts, s, tp, t, cosine):
+    """cosine: <f, t>; Euclidean: 2 <f, t> - |f|^2 = |t|^2 - |f - t|^2, summed left to right."""
+    d = pts.shape[1]
+    if cosine:
+        acc = pts[s, 0] * tp[0]
+        for j in range(1, d):
+            acc = acc + pts[s, j] * tp[j]
+        return acc
+    ft = pts[s, 0] * t[0]
+    ff = pts[s, 0] * pts[s, 0]
+    for j in range(1, d):
+        ft = ft + pts[s, j] * t[j]
+        ff = ff + pts[s, j] * pts[s, j]
+    return 2.0 * ft - ff
+
+
+@njit(cache=True)
+def _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, stack):
+    """The valid, not excluded nodes of best score (within TIE), sorted, in cand_ids[:k]; returns k
+    (0: no valid node) or MORE_CANDIDATES / DEEPER_STACK (grow that buffer and search again)."""
+    d = pts.shape[1]
+    last = key.shape[1] - 1
+    margin = SLACK * (1.0 + tt + fmeta[SQMAX])
+    best = -np.inf
+    edge = -np.inf
+    nc = 0
+    stack[0] = meta[ROOT]
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        if nodes[node, COUNT] == 0:
+            continue
+        d2 = 0.0
+        for j in range(d):
+            v = tp[j]
+            if v < box[node, 0, j]:
+                d2 += (box[node, 0, j] - v) ** 2
+            elif v > box[node, 1, j]:
+                d2 += (v - box[node, 1, j]) ** 2
+        bound = 1.0 - 0.5 * d2 if cosine else tt - d2  # no point of the cell scores above this
+        if bound + margin < edge:
+            continue
+        c0 = nodes[node, C0]
+        if c0 >= 0:
+            if sp + 2 > stack.shape[0]:
+                return DEEPER_STACK
+            a = nodes[node, AXIS]
+            if tp[a] < box[c0, 1, a]:  # the nearer child is searched first (pushed last)
+                stack[sp], stack[sp + 1] = nodes[node, C1], c0
+            else:
+                stack[sp], stack[sp + 1] = c0, nodes[node, C1]
+            sp += 2
+            continue
+        s = nodes[node, START]
+        end = s + nodes[node, COUNT]
+        while s < end:
+            sc = _score(pts, s, tp, t, cosine)
+            if sc >= edge:
+                i = ids[s]
+                if key[i, last] <= INVALID:  # invalidated since it was inserted: out of the leaf for good
+                    end -= 1
+                    ids[s] = ids[end]
+                    pts[s, :] = pts[end, :]
+                    p = node
+                    while p >= 0:
+                        nodes[p, COUNT] -= 1
+                        p = nodes[p, PARENT]
+                    meta[REMOVED] += 1
+                    continue
+                if not excluded[i]:
+                    if sc > best:
+                        best = sc
+                        edge = best - TIE * (1.0 + abs(best))
+                    if nc == cand_ids.shape[0]:  # drop the candidates a better score has left behind
+                        k = 0
+                        for c in range(nc):
+                            if cand_sc[c] >= edge:
+                                cand_ids[k], cand_sc[k] = cand_ids[c], cand_sc[c]
+                                k += 1
+                        nc = k
+                        if nc == cand_ids.shape[0]:
+                            return MORE_CANDIDATES
+                    cand_ids[nc] = i
+                    cand_sc[nc] = sc
+                    nc += 1
+            s += 1
+    k = 0
+    for c in range(nc):
+        if cand_sc[c] >= edge:
+            cand_ids[k] = cand_ids[c]
+            k += 1
+    cand_ids[:k].sort()
+    return k
+
+
+@njit(cache=True)
+def nearest(nodes, box, ids, pts, meta, fmeta, key, excluded, t_all, cosine, first, cand_ids, cand_sc, stack,
+            picks):
+    """Search targets first, first + 1, ... in turn; a target answered by a single node gets it in
+    picks[r] and excludes it for the targets after it. Stops at the first target with a tie (its tie set
+    in cand_ids[:k]: the caller breaks it), with no valid node, or short of a buffer. Returns (r, k)."""
+    d = t_all.shape[1]
+    tp = np.empty(d)
+    for r in range(first, t_all.shape[0]):
+        t = t_all[r]
+        tt = 0.0
+        for j in range(d):
+            tt += t[j] * t[j]
+        for j in range(d):  # the cosine metrics compare unit vectors
+            tp[j] = t[j] / np.sqrt(tt) if cosine else t[j]
+        k = _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, stack)
+        if k != 1:
+            return r, k
+        picks[r] = cand_ids[0]
+        excluded[cand_ids[0]] = True
+    return t_all.shape[0], 1
