@@ -32,7 +32,7 @@ class KDTreeIndex:
         self.cosine = cosine
         self.leaf_size = int(leaf_size)
         self._mark = np.zeros(0, bool)  # the excluded nodes of the current search (see nearest_many)
-        self._cand_ids, self._cand_sc = np.zeros(256, np.int64), np.zeros(256)
+        self._cand_ids, self._cand_sc, self._scratch = np.zeros(256, np.int64), np.zeros(256), np.zeros(256)
         self._stack = np.zeros(1024, np.int64)
         self._picks = np.zeros(64, np.int64)
         self.reset()
@@ -40,9 +40,10 @@ class KDTreeIndex:
     # -- maintenance ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget every point (after a re-embedding or a restore): the tree is rebuilt at the next search."""
-        self.nodes = np.zeros((64, self._k.N_COLS), np.int64)
-        self.box = np.zeros((64, 2, self.feat_dim))
-        self.ids = np.zeros(8 * self.leaf_size, np.int64)
+        self.nodes = np.zeros((64, self._k.N_COLS), np.int32)
+        self.box = np.zeros((64, 4, self.feat_dim))
+        self.split = np.zeros(64)
+        self.ids = np.zeros(8 * self.leaf_size, np.int32)
         self.pts = np.zeros((8 * self.leaf_size, self.feat_dim))
         self.meta = self._k.new_meta(self.leaf_size)
         self.fmeta = np.zeros(1)
@@ -52,7 +53,7 @@ class KDTreeIndex:
         """Insert the nodes added since the last call that are valid now (and have finite features)."""
         n = forest.n_nodes
         while self.indexed < n:
-            self.indexed = self._k.insert_nodes(self.nodes, self.box, self.ids, self.pts, self.meta, self.fmeta,
+            self.indexed = self._k.insert_nodes(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,
                                                 forest.key, self.indexed, n, self.cosine)
             if self.indexed < n:
                 self._grow(n - self.indexed)
@@ -63,23 +64,27 @@ class KDTreeIndex:
         rows = max(len(self.nodes) * 3 // 2, int(self.meta[k.USED]) + 4 * more // leaf + 64)
         self.nodes = _grown(self.nodes, rows)
         self.box = _grown(self.box, rows)
+        self.split = _grown(self.split, rows)
         slots = max(len(self.ids) * 3 // 2, int(self.meta[k.ARENA]) + 2 * more + 4 * leaf)
         self.ids = _grown(self.ids, slots)
         self.pts = _grown(self.pts, slots)
 
     def nbytes(self) -> int:
         """Bytes the index holds: the node table with its cells, the arena of leaf points, the buffers."""
-        return sum(a.nbytes for a in (self.nodes, self.box, self.ids, self.pts, self._mark,
-                                      self._cand_ids, self._cand_sc, self._stack))
+        return sum(a.nbytes for a in (self.nodes, self.box, self.split, self.ids, self.pts, self._mark,
+                                      self._cand_ids, self._cand_sc, self._scratch, self._stack))
 
     def stats(self) -> dict[str, int]:
-        """For the benchmark and tests: tree nodes, depth, points held, and points inserted and removed
-        (invalidated, found by searches) since the last rebuild."""
+        """For the benchmark and tests: tree nodes, depth, points held; since the last rebuild: points
+        inserted and removed (invalidated, found by searches), searches, tree nodes they entered, leaf points
+        they scored."""
         k, used = self._k, int(self.meta[self._k.USED])
         root = int(self.meta[k.ROOT])
         return {"nodes": used, "depth": int(self.nodes[:used, k.DEPTH].max()) if used else 0,
                 "points": int(self.nodes[root, k.COUNT]) if root >= 0 else 0,
-                "inserted": int(self.meta[k.INSERTED]), "removed": int(self.meta[k.REMOVED])}
+                "inserted": int(self.meta[k.INSERTED]), "removed": int(self.meta[k.REMOVED]),
+                "searches": int(self.meta[k.SEARCHES]), "visited": int(self.meta[k.VISITED]),
+                "scanned": int(self.meta[k.SCANNED])}
 
     # -- search --------------------------------------------------------------------------------
     def nearest_many(self, forest, targets: np.ndarray, tie_break, exclude=()) -> list[int]:
@@ -104,10 +109,11 @@ class KDTreeIndex:
         r = 0
         try:
             while r < m:
-                r, ties = k.nearest(self.nodes, self.box, self.ids, self.pts, self.meta, self.fmeta, forest.key, mark,
-                                    t_all, self.cosine, r, self._cand_ids, self._cand_sc, self._stack, picks)
+                r, ties = k.nearest(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta, forest.key, mark,
+                                    t_all, self.cosine, r, self._cand_ids, self._cand_sc, self._scratch, self._stack, picks)
                 if ties == k.MORE_CANDIDATES:
-                    self._cand_ids, self._cand_sc = np.zeros(2 * len(self._cand_ids), np.int64), np.zeros(2 * len(self._cand_sc))
+                    size = 2 * len(self._cand_ids)
+                    self._cand_ids, self._cand_sc, self._scratch = np.zeros(size, np.int64), np.zeros(size), np.zeros(size)
                 elif ties == k.DEEPER_STACK:
                     self._stack = np.zeros(2 * len(self._stack), np.int64)
                 elif ties == k.NO_VALID:

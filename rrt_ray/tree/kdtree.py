@@ -1,6 +1,8 @@
 """Compiled kernels of the nearest-node index (tree.search = kdtree; the Python side is index.py).
 
-A dynamic k-d tree over float64 points: every tree node owns a box (its cell); an internal node splits
+A dynamic k-d tree over float64 points: every tree node owns a box (its cell) and keeps the bounding box
+of the points inserted under it (searches prune on it: with clustered points it is far tighter than the
+cell; removals leave it as it is, which only makes it looser); an internal node splits
 its cell at the midpoint of the longest side (cell midpoints, not data medians: a forest that grows
 outward in sorted order would otherwise grow a chain, one level per leaf); a leaf keeps its points in a
 region of the arena, ids and coordinates side by side, so a leaf scan reads contiguous memory; a region
@@ -22,14 +24,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# columns of the node table (int64)
+# columns of the node table (int32: a row is half a cache line, and an insert or a search touches ~40)
 C0, C1, PARENT, AXIS, COUNT, START, CAP, DEPTH = range(8)
 N_COLS = 8
-# meta (int64): the root (-1: none yet), node rows used, arena slots used, leaf size, points inserted and
-# removed since the last rebuild, then the heads of the free lists of regions of MIN_REGION, 2 MIN_REGION,
-# ... slots (-1: empty)
-ROOT, USED, ARENA, LEAF, INSERTED, REMOVED, FREE0 = range(7)
-N_META = 7 + 16
+# box[node] rows: the bounding box of the points inserted under it (read by searches), the cell's corners
+PTS_LO, PTS_HI, CELL_LO, CELL_HI = range(4)
+# split[node]: an internal node's cell midpoint on its axis (child 0 holds the points below it)
+# meta (int64): the root (-1: none yet), node rows used, arena slots used, leaf size; since the last
+# rebuild: points inserted and removed, searches, tree nodes they entered, leaf points they scored; then the
+# heads of the free lists of regions of MIN_REGION, 2 MIN_REGION, ... slots (-1: empty)
+ROOT, USED, ARENA, LEAF, INSERTED, REMOVED, SEARCHES, VISITED, SCANNED, FREE0 = range(10)
+N_META = 10 + 16
 MIN_REGION = 4
 SQMAX = 0  # fmeta (float64): the largest |point|^2 inserted (the rounding slack of scores)
 
@@ -53,6 +58,8 @@ def _new_node(nodes, box, meta, parent, depth):
     nodes[i, START] = -1
     nodes[i, CAP] = 0
     nodes[i, DEPTH] = depth
+    box[i, PTS_LO, :] = np.inf  # no points yet: every search prunes it
+    box[i, PTS_HI, :] = -np.inf
     return i
 
 
@@ -129,7 +136,7 @@ def _feature(key, i, cosine, x):
 
 
 @njit(cache=True)
-def insert_nodes(nodes, box, ids, pts, meta, fmeta, key, start, stop, cosine):
+def insert_nodes(nodes, box, split, ids, pts, meta, fmeta, key, start, stop, cosine):
     """Insert forest nodes [start, stop) that are valid now; returns the first not inserted (stop: all;
     fewer: out of room, call again with more). The first call sets the root's cell: the box of these
     points, widened by half its largest side (points outside it later grow the root)."""
@@ -144,44 +151,46 @@ def insert_nodes(nodes, box, ids, pts, meta, fmeta, key, start, stop, cosine):
             return stop
         pad = 0.5 * max((hi - lo).max(), 1e-6 * (1.0 + max(np.abs(lo).max(), np.abs(hi).max())))
         r = _new_node(nodes, box, meta, -1, 0)
-        box[r, 0, :] = lo - pad
-        box[r, 1, :] = hi + pad
+        box[r, CELL_LO, :] = lo - pad
+        box[r, CELL_HI, :] = hi + pad
         meta[ROOT] = r
     for i in range(start, stop):
-        if _feature(key, i, cosine, x) and not _insert(nodes, box, ids, pts, meta, fmeta, i, x):
+        if _feature(key, i, cosine, x) and not _insert(nodes, box, split, ids, pts, meta, fmeta, i, x):
             return i
     return stop
 
 
 @njit(cache=True)
-def _grow_root(nodes, box, meta, x):
+def _grow_root(nodes, box, split, meta, x):
     """Grow the root's cell until it holds x: False when there is no room for the next step."""
     d = x.shape[0]
     while True:
         root = meta[ROOT]
         a = -1
         for j in range(d):
-            if x[j] < box[root, 0, j] or x[j] > box[root, 1, j]:
+            if x[j] < box[root, CELL_LO, j] or x[j] > box[root, CELL_HI, j]:
                 a = j
                 break
         if a < 0:
             return True
         if meta[USED] + 2 > nodes.shape[0]:
             return False
-        ext = box[root, 1, a] - box[root, 0, a]
+        ext = box[root, CELL_HI, a] - box[root, CELL_LO, a]
         top = _new_node(nodes, box, meta, -1, 0)
         side = _new_node(nodes, box, meta, top, 1)
-        box[top, :, :] = box[root, :, :]
-        box[side, :, :] = box[root, :, :]
-        if x[a] < box[root, 0, a]:  # a new cell below the old one, at least as wide
-            box[top, 0, a] = x[a] - ext
-            box[side, 0, a] = x[a] - ext
-            box[side, 1, a] = box[root, 0, a]
+        box[top, :, :] = box[root, :, :]  # the old root's points are the new root's
+        box[side, CELL_LO:CELL_HI + 1, :] = box[root, CELL_LO:CELL_HI + 1, :]
+        if x[a] < box[root, CELL_LO, a]:  # a new cell below the old one, at least as wide
+            box[top, CELL_LO, a] = x[a] - ext
+            box[side, CELL_LO, a] = x[a] - ext
+            box[side, CELL_HI, a] = box[root, CELL_LO, a]
+            split[top] = box[root, CELL_LO, a]
             nodes[top, C0], nodes[top, C1] = side, root
         else:
-            box[top, 1, a] = x[a] + ext
-            box[side, 0, a] = box[root, 1, a]
-            box[side, 1, a] = x[a] + ext
+            box[top, CELL_HI, a] = x[a] + ext
+            box[side, CELL_LO, a] = box[root, CELL_HI, a]
+            box[side, CELL_HI, a] = x[a] + ext
+            split[top] = box[root, CELL_HI, a]
             nodes[top, C0], nodes[top, C1] = root, side
         nodes[top, AXIS] = a
         nodes[top, COUNT] = nodes[root, COUNT]
@@ -190,7 +199,7 @@ def _grow_root(nodes, box, meta, x):
 
 
 @njit(cache=True)
-def _make_room(nodes, box, ids, pts, meta, node, x):
+def _make_room(nodes, box, split, ids, pts, meta, node, x):
     """For a leaf whose region is full: a larger region while it holds fewer than `leaf` points, else a
     split at its cell's midpoint (1: the caller walks down again), or a larger region when its points and
     x are all equal or the cell can no longer be halved (0); -1: no room."""
@@ -198,9 +207,9 @@ def _make_room(nodes, box, ids, pts, meta, node, x):
     start, cnt, cap = nodes[node, START], nodes[node, COUNT], nodes[node, CAP]
     a = 0
     for j in range(1, d):
-        if box[node, 1, j] - box[node, 0, j] > box[node, 1, a] - box[node, 0, a]:
+        if box[node, CELL_HI, j] - box[node, CELL_LO, j] > box[node, CELL_HI, a] - box[node, CELL_LO, a]:
             a = j
-    lo, hi = box[node, 0, a], box[node, 1, a]
+    lo, hi = box[node, CELL_LO, a], box[node, CELL_HI, a]
     mid = 0.5 * (lo + hi)
     splittable = cnt >= meta[LEAF] and nodes[node, DEPTH] < MAX_DEPTH and lo < mid and mid < hi
     if splittable:
@@ -235,10 +244,10 @@ def _make_room(nodes, box, ids, pts, meta, node, x):
     depth = nodes[node, DEPTH] + 1
     c0 = _new_node(nodes, box, meta, node, depth)
     c1 = _new_node(nodes, box, meta, node, depth)
-    box[c0, :, :] = box[node, :, :]
-    box[c1, :, :] = box[node, :, :]
-    box[c0, 1, a] = mid
-    box[c1, 0, a] = mid
+    box[c0, CELL_LO:CELL_HI + 1, :] = box[node, CELL_LO:CELL_HI + 1, :]
+    box[c1, CELL_LO:CELL_HI + 1, :] = box[node, CELL_LO:CELL_HI + 1, :]
+    box[c0, CELL_HI, a] = mid
+    box[c1, CELL_LO, a] = mid
     for c, n in ((c0, n0), (c1, n1)):
         if n:
             nodes[c, CAP] = _region_cap(n)
@@ -248,43 +257,59 @@ def _make_room(nodes, box, ids, pts, meta, node, x):
         if pts[s, a] < mid:
             ids[w0] = ids[s]
             pts[w0, :] = pts[s, :]
+            _widen(box, c0, pts[s])
             w0 += 1
         else:
             ids[w1] = ids[s]
             pts[w1, :] = pts[s, :]
+            _widen(box, c1, pts[s])
             w1 += 1
     nodes[c0, COUNT], nodes[c1, COUNT] = n0, n1
     _give_region(meta, ids, start, cap)
     nodes[node, START], nodes[node, CAP] = -1, 0
     nodes[node, AXIS], nodes[node, C0], nodes[node, C1] = a, c0, c1
+    split[node] = mid
     return 1
 
 
 @njit(cache=True)
-def _insert(nodes, box, ids, pts, meta, fmeta, i, x):
-    """Insert point x as node i: False (and the tree unchanged but for room made) when out of room."""
+def _widen(box, node, x):
+    for j in range(x.shape[0]):
+        if x[j] < box[node, PTS_LO, j]:
+            box[node, PTS_LO, j] = x[j]
+        if x[j] > box[node, PTS_HI, j]:
+            box[node, PTS_HI, j] = x[j]
+
+
+@njit(cache=True)
+def _insert(nodes, box, split, ids, pts, meta, fmeta, i, x):
+    """Insert point x as node i: False when out of room (the tree whole: counts restored; the boxes the
+    walk down widened stay wider, which searches only find looser)."""
     d = x.shape[0]
-    if not _grow_root(nodes, box, meta, x):
+    if not _grow_root(nodes, box, split, meta, x):
         return False
     node = meta[ROOT]
     while True:
-        while nodes[node, C0] >= 0:
-            c0 = nodes[node, C0]
-            node = c0 if x[nodes[node, AXIS]] < box[c0, 1, nodes[node, AXIS]] else nodes[node, C1]
+        while nodes[node, C0] >= 0:  # counted and widened on the way down
+            nodes[node, COUNT] += 1
+            _widen(box, node, x)
+            node = nodes[node, C0] if x[nodes[node, AXIS]] < split[node] else nodes[node, C1]
         if nodes[node, COUNT] < nodes[node, CAP]:
             break
-        done = _make_room(nodes, box, ids, pts, meta, node, x)
+        done = _make_room(nodes, box, split, ids, pts, meta, node, x)
         if done < 0:
+            p = nodes[node, PARENT]
+            while p >= 0:
+                nodes[p, COUNT] -= 1
+                p = nodes[p, PARENT]
             return False
         if done == 0:
-            break
+            break  # a split (1) makes the leaf a node the walk goes on through
     s = nodes[node, START] + nodes[node, COUNT]
     ids[s] = i
     pts[s, :] = x
-    p = node
-    while p >= 0:
-        nodes[p, COUNT] += 1
-        p = nodes[p, PARENT]
+    nodes[node, COUNT] += 1
+    _widen(box, node, x)
     sq = 0.0
     for j in range(d):
         sq += x[j] * x[j]
@@ -312,9 +337,11 @@ def _score(pts, s, tp, t, cosine):
 
 
 @njit(cache=True)
-def _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, stack):
+def _search(nodes, box, split, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, scratch,
+            stack):
     """The valid, not excluded nodes of best score (within TIE), sorted, in cand_ids[:k]; returns k
-    (0: no valid node) or MORE_CANDIDATES / DEEPER_STACK (grow that buffer and search again)."""
+    (0: no valid node) or MORE_CANDIDATES / DEEPER_STACK (grow those buffers and search again). `scratch`
+    holds a leaf's scores (as long as the largest leaf)."""
     d = pts.shape[1]
     last = key.shape[1] - 1
     margin = SLACK * (1.0 + tt + fmeta[SQMAX])
@@ -331,57 +358,70 @@ def _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine,
         d2 = 0.0
         for j in range(d):
             v = tp[j]
-            if v < box[node, 0, j]:
-                d2 += (box[node, 0, j] - v) ** 2
-            elif v > box[node, 1, j]:
-                d2 += (v - box[node, 1, j]) ** 2
-        bound = 1.0 - 0.5 * d2 if cosine else tt - d2  # no point of the cell scores above this
+            if v < box[node, PTS_LO, j]:
+                d2 += (box[node, PTS_LO, j] - v) ** 2
+            elif v > box[node, PTS_HI, j]:
+                d2 += (v - box[node, PTS_HI, j]) ** 2
+        bound = 1.0 - 0.5 * d2 if cosine else tt - d2  # no point under this node scores above this
         if bound + margin < edge:
             continue
+        meta[VISITED] += 1
         c0 = nodes[node, C0]
         if c0 >= 0:
             if sp + 2 > stack.shape[0]:
                 return DEEPER_STACK
             a = nodes[node, AXIS]
-            if tp[a] < box[c0, 1, a]:  # the nearer child is searched first (pushed last)
+            if tp[a] < split[node]:  # the nearer child is searched first (pushed last)
                 stack[sp], stack[sp + 1] = nodes[node, C1], c0
             else:
                 stack[sp], stack[sp + 1] = c0, nodes[node, C1]
             sp += 2
             continue
-        s = nodes[node, START]
-        end = s + nodes[node, COUNT]
-        while s < end:
-            sc = _score(pts, s, tp, t, cosine)
-            if sc >= edge:
-                i = ids[s]
-                if key[i, last] <= INVALID:  # invalidated since it was inserted: out of the leaf for good
-                    end -= 1
-                    ids[s] = ids[end]
-                    pts[s, :] = pts[end, :]
-                    p = node
-                    while p >= 0:
-                        nodes[p, COUNT] -= 1
-                        p = nodes[p, PARENT]
-                    meta[REMOVED] += 1
-                    continue
-                if not excluded[i]:
-                    if sc > best:
-                        best = sc
-                        edge = best - TIE * (1.0 + abs(best))
-                    if nc == cand_ids.shape[0]:  # drop the candidates a better score has left behind
-                        k = 0
-                        for c in range(nc):
-                            if cand_sc[c] >= edge:
-                                cand_ids[k], cand_sc[k] = cand_ids[c], cand_sc[c]
-                                k += 1
-                        nc = k
-                        if nc == cand_ids.shape[0]:
-                            return MORE_CANDIDATES
-                    cand_ids[nc] = i
-                    cand_sc[nc] = sc
-                    nc += 1
-            s += 1
+        # a leaf: every point scored (contiguous), then only the best ones looked up in the forest's keys
+        s0, cnt = nodes[node, START], nodes[node, COUNT]
+        if cnt > scratch.shape[0]:
+            return MORE_CANDIDATES
+        meta[SCANNED] += cnt
+        for j in range(cnt):
+            scratch[j] = _score(pts, s0 + j, tp, t, cosine)
+        while True:
+            jb, sb = -1, -np.inf
+            for j in range(cnt):
+                if scratch[j] > sb:
+                    jb, sb = j, scratch[j]
+            if jb < 0 or sb < edge:
+                break
+            i = ids[s0 + jb]
+            if key[i, last] <= INVALID:  # invalidated since it was inserted: out of the leaf for good
+                cnt -= 1
+                ids[s0 + jb] = ids[s0 + cnt]
+                pts[s0 + jb, :] = pts[s0 + cnt, :]
+                scratch[jb] = scratch[cnt]
+                p = node
+                while p >= 0:
+                    nodes[p, COUNT] -= 1
+                    p = nodes[p, PARENT]
+                meta[REMOVED] += 1
+                continue
+            scratch[jb] = -np.inf  # looked at
+            if excluded[i]:
+                continue
+            if sb > best:
+                best = sb
+                edge = best - TIE * (1.0 + abs(best))
+            if nc == cand_ids.shape[0]:  # drop the candidates a better score has left behind
+                k = 0
+                for c in range(nc):
+                    if cand_sc[c] >= edge:
+                        cand_ids[k], cand_sc[k] = cand_ids[c], cand_sc[c]
+                        k += 1
+                nc = k
+                if nc == cand_ids.shape[0]:
+                    return MORE_CANDIDATES
+            cand_ids[nc] = i
+            cand_sc[nc] = sb
+            nc += 1
+    meta[SEARCHES] += 1
     k = 0
     for c in range(nc):
         if cand_sc[c] >= edge:
@@ -392,8 +432,8 @@ def _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine,
 
 
 @njit(cache=True)
-def nearest(nodes, box, ids, pts, meta, fmeta, key, excluded, t_all, cosine, first, cand_ids, cand_sc, stack,
-            picks):
+def nearest(nodes, box, split, ids, pts, meta, fmeta, key, excluded, t_all, cosine, first, cand_ids, cand_sc, scratch,
+            stack, picks):
     """Search targets first, first + 1, ... in turn; a target answered by a single node gets it in
     picks[r] and excludes it for the targets after it. Stops at the first target with a tie (its tie set
     in cand_ids[:k]: the caller breaks it), with no valid node, or short of a buffer. Returns (r, k)."""
@@ -406,7 +446,8 @@ def nearest(nodes, box, ids, pts, meta, fmeta, key, excluded, t_all, cosine, fir
             tt += t[j] * t[j]
         for j in range(d):  # the cosine metrics compare unit vectors
             tp[j] = t[j] / np.sqrt(tt) if cosine else t[j]
-        k = _search(nodes, box, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, stack)
+        k = _search(nodes, box, split, ids, pts, meta, fmeta, key, excluded, t, tp, tt, cosine, cand_ids, cand_sc, scratch,
+                    stack)
         if k != 1:
             return r, k
         picks[r] = cand_ids[0]
