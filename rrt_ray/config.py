@@ -153,7 +153,7 @@ class TreeConfig(_Section):
     """random targets drawn and embedded per batch (one batched Q forward)"""
     search: Literal["exact", "kdtree"] = "exact"
     """nearest-node search: exact = a scan of every node per search (the reference); kdtree = the same node
-    (same best score, same tie set, same random pick), sublinear in N: k-d trees over blocks of the forest"""
+    (same float64 best score, same tie set, same random pick), sublinear in N: a compiled k-d tree"""
 
     @model_validator(mode="after")
     def _target_fits_metric(self):

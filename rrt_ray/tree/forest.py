@@ -175,8 +175,8 @@ class Forest:
 
     def hide(self, nodes) -> None:
         """Make valid nodes lose every exact-scan search until `unhide` (the lockstep path's rollouts in
-        progress). The kdtree search takes them as `nearest_many(..., exclude=)` instead: it reads the keys
-        into its blocks, so keys must stay true."""
+        progress). The kdtree search takes them as `nearest_many(..., exclude=)` instead: it reads a key's
+        validity as final (an invalid node leaves the tree for good), so keys must stay true."""
         if self.index is not None:
             raise RuntimeError("Forest.hide is for tree.search=exact; with the index pass exclude= to nearest_many")
         nodes = np.asarray(nodes, np.int64)
