@@ -51,12 +51,25 @@ class KDTreeIndex:
 
     def update(self, forest) -> None:
         """Insert the nodes added since the last call that are valid now (and have finite features)."""
-        n = forest.n_nodes
-        while self.indexed < n:
-            self.indexed = self._k.insert_nodes(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,
-                                                forest.key, self.indexed, n, self.cosine)
-            if self.indexed < n:
-                self._grow(n - self.indexed)
+        n, k = forest.n_nodes, self._k
+        if self.indexed >= n:
+            return
+        if self.meta[k.ROOT] < 0:  # a (re)build: in Z-order, consecutive inserts share their path
+            node_ids, points = k.spatial_order(forest.key, self.indexed, n, self.cosine)
+            done = 0
+            while done < len(node_ids):
+                done = k.insert_points(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,
+                                       node_ids, points, done)
+                if done < len(node_ids):
+                    self._grow(len(node_ids) - done)
+        else:
+            i = self.indexed
+            while i < n:
+                i = k.insert_nodes(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,
+                                   forest.key, i, n, self.cosine)
+                if i < n:
+                    self._grow(n - i)
+        self.indexed = n
 
     def _grow(self, more: int) -> None:
         """Room for `more` points beyond what is used (x1.5: amortised O(1) per point, a third unused at most)."""

@@ -136,24 +136,70 @@ def _feature(key, i, cosine, x):
 
 
 @njit(cache=True)
-def insert_nodes(nodes, box, split, ids, pts, meta, fmeta, key, start, stop, cosine):
-    """Insert forest nodes [start, stop) that are valid now; returns the first not inserted (stop: all;
-    fewer: out of room, call again with more). The first call sets the root's cell: the box of these
-    points, widened by half its largest side (points outside it later grow the root)."""
-    d = pts.shape[1]
+def spatial_order(key, start, stop, cosine):
+    """The forest's nodes in [start, stop) that have a point (valid, finite) and their points, in Z-order
+    (Morton codes over their bounding box): a build inserts them in this order, so consecutive inserts walk
+    mostly the same path and find it in cache. The tree does not depend on the order (cells split at their
+    midpoints)."""
+    d = key.shape[1] - 1
     x = np.empty(d)
+    found = np.empty(stop - start, np.int64)
+    pts = np.empty((stop - start, d))
+    m = 0
+    for i in range(start, stop):
+        if _feature(key, i, cosine, x):
+            found[m] = i
+            pts[m, :] = x
+            m += 1
+    if m == 0:
+        return found[:0], pts[:0]
+    lo, hi = pts[0].copy(), pts[0].copy()
+    for r in range(1, m):
+        lo, hi = np.minimum(lo, pts[r]), np.maximum(hi, pts[r])
+    bits = min(21, 63 // d)
+    scale = np.where(hi > lo, (2.0 ** bits - 1.0) / np.where(hi > lo, hi - lo, 1.0), 0.0)
+    codes = np.zeros(m, np.int64)
+    q = np.zeros(d, np.int64)
+    for r in range(m):
+        for j in range(d):
+            q[j] = np.int64((pts[r, j] - lo[j]) * scale[j])
+        c = 0
+        for b in range(bits - 1, -1, -1):
+            for j in range(d):
+                c = (c << 1) | ((q[j] >> b) & 1)
+        codes[r] = c
+    by = np.argsort(codes)
+    return found[:m][by], pts[:m][by]
+
+
+@njit(cache=True)
+def insert_points(nodes, box, split, ids, pts, meta, fmeta, node_ids, points, first):
+    """Insert points[first:] as nodes node_ids[first:]; returns the position reached (fewer than all: out
+    of room, call again from there with more). The first call after a reset sets the root's cell: the box
+    of its points, widened by half its largest side (points outside it later grow the root)."""
+    m = node_ids.shape[0]
     if meta[ROOT] < 0:
-        lo, hi = np.full(d, np.inf), np.full(d, -np.inf)
-        for i in range(start, stop):
-            if _feature(key, i, cosine, x):
-                lo, hi = np.minimum(lo, x), np.maximum(hi, x)
-        if lo[0] > hi[0]:
-            return stop
+        if first >= m:
+            return m
+        lo, hi = points[first].copy(), points[first].copy()
+        for r in range(first + 1, m):
+            lo, hi = np.minimum(lo, points[r]), np.maximum(hi, points[r])
         pad = 0.5 * max((hi - lo).max(), 1e-6 * (1.0 + max(np.abs(lo).max(), np.abs(hi).max())))
-        r = _new_node(nodes, box, meta, -1, 0)
-        box[r, CELL_LO, :] = lo - pad
-        box[r, CELL_HI, :] = hi + pad
-        meta[ROOT] = r
+        root = _new_node(nodes, box, meta, -1, 0)
+        box[root, CELL_LO, :] = lo - pad
+        box[root, CELL_HI, :] = hi + pad
+        meta[ROOT] = root
+    for r in range(first, m):
+        if not _insert(nodes, box, split, ids, pts, meta, fmeta, node_ids[r], points[r]):
+            return r
+    return m
+
+
+@njit(cache=True)
+def insert_nodes(nodes, box, split, ids, pts, meta, fmeta, key, start, stop, cosine):
+    """Insert forest nodes [start, stop) that are valid now into a tree that has a root; returns the first
+    not inserted (stop: all; fewer: out of room, call again from there with more)."""
+    x = np.empty(pts.shape[1])
     for i in range(start, stop):
         if _feature(key, i, cosine, x) and not _insert(nodes, box, split, ids, pts, meta, fmeta, i, x):
             return i
