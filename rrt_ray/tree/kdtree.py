@@ -43,7 +43,7 @@ TIE = 1e-14  # scores this close (relative) are equal: equal features, summed in
 SLACK = 1e-12  # rounding of float64 scores and box distances, relative to 1 + |t|^2 + max |f|^2
 MAX_DEPTH = 400  # a leaf this deep grows its region instead of splitting (near-equal points)
 
-NO_ROOM, NO_VALID, MORE_CANDIDATES, DEEPER_STACK = -1, 0, -2, -3
+NO_VALID, MORE_CANDIDATES, DEEPER_STACK = 0, -2, -3  # what nearest returns besides a tie count
 
 
 @njit(cache=True)
