@@ -173,6 +173,7 @@ def test_kdtree_grows_its_root_and_stays_shallow_on_sorted_inserts(rng):
         idx.update(f)
     assert idx.stats()["points"] == f.n_nodes
     assert idx.stats()["depth"] < 60  # a data-median split would chain: ~20000 / 8 levels
+    idx._stack = np.zeros(2, np.int64)  # too shallow for this tree: the search asks for a deeper one
     for t in np.concatenate([rng.uniform(-0.5, 1.5, size=(200, 2)), rng.normal(0, 1e6, size=(50, 2))]):
         got = idx.ties(f, t)
         np.testing.assert_array_equal(got, float64_ties(f, t))
