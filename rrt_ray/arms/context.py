@@ -96,16 +96,20 @@ class Context:
             print(f"[rrt-ray] warning: {key}: Q left the bounds the rewards allow [{lo:g}, {hi:g}] at update "
                   f"{learner.q_bound_exceeded_at} (the learner over-extrapolates; see learner.cql_weight, "
                   f"learner.clip_targets)", file=sys.stderr)
-        if learner.diverged is not None and f"diverged {key}" not in self._warned_q:
-            self._warned_q.add(f"diverged {key}")
-            learner.diverged.arm = key
-            self.divergences.append(learner.diverged.as_dict())
-            print(f"[rrt-ray] warning: {learner.diverged} (learner.on_divergence=warn: going on; the summary records "
-                  f"it)", file=sys.stderr)
+        if learner.diverged is not None:
+            self.warn_divergence(key, learner.diverged)
         if self.recorder is not None:
             self.recorder.log(row)
         return row
 
+    def warn_divergence(self, key: str, err) -> None:
+        """learner.on_divergence warn: the first divergence of each arm:phase is printed and kept for the summary."""
+        if f"diverged {key}" not in self._warned_q:
+            self._warned_q.add(f"diverged {key}")
+            err.arm = key
+            self.divergences.append(err.as_dict())
+            print(f"[rrt-ray] warning: {err} (learner.on_divergence=warn: going on; the summary records it)",
+                  file=sys.stderr)
 
 
 def merge_stats(stats: list[dict]) -> dict:

@@ -27,7 +27,9 @@ from rrt_ray.arms.rllib_weights import (MODULE_ID, initial_weights, learner_weig
 from rrt_ray.arms.rllib_env import PublicCodeShaping, rllib_env as _env  # noqa: F401 (tests use rb.*)
 from rrt_ray.config import Config, ConfigError
 from rrt_ray.envs import make_env
+from rrt_ray.errors import DivergenceError
 from rrt_ray.evaluation.evaluate import Evaluator
+from rrt_ray.learner.dqn import divergence
 
 NEVER = 10**9  # an evaluation_interval (in iterations) that is never reached
 MAX_FRAGMENT = 32
@@ -188,12 +190,16 @@ def _get(d: dict, *keys, default=None):
 
 
 def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optional[Callable[[dict], None]],
-                       evaluator: Evaluator | None = None) -> tuple[list[dict], int, int]:
+                       evaluator: Evaluator | None = None,
+                       on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> tuple[list[dict], int, int]:
     """`algo.train()` until the env-step budget or the updates are spent; evaluate at each eval_every mark.
 
     One `algo.train()` is one training_step (`fragment` env steps, then `updates_per_step` updates),
     so a row comes right after the training_step in which the update count reaches a multiple of
     learner.eval_every, and after the last one. Returns (rows, env steps sampled, updates).
+    RLlib's TD loss and mean Q of each training_step are checked as our learner checks its own
+    (`learner.divergence`): with learner.on_divergence stop a divergence raises DivergenceError (the arm
+    ends there), with warn the first one goes to `on_divergence` and training goes on.
     """
     evaluator = evaluator or Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
     rllib_eval = algo.config.evaluation_interval == NEVER
@@ -219,17 +225,29 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
     evaluate(0, 0)
     env_steps = updates = 0
     mark = every
+    warned = False
     while env_steps < plan.total_env_steps and updates < plan.updates:
         result = algo.train()
         env_steps = int(_get(result, "env_runners", "num_env_steps_sampled_lifetime", default=0))
         trained = _get(result, "learners", "__all_modules__", "num_module_steps_trained_lifetime", default=0)
         updates = int(round(float(trained) / batch))
+        learned = {}
         for key, path in (("learner/td_loss", ("learners", MODULE_ID, "qf_loss")),
                           ("learner/q_mean", ("learners", MODULE_ID, "qf_mean")),
                           ("rllib/train_episode_return_mean", ("env_runners", "episode_return_mean"))):
             value = _get(result, *path)
+            if value is not None and key.startswith("learner/"):
+                learned[key] = float(value)
             if value is not None and np.isfinite(value):
                 latest[key] = float(value)
+        err = divergence(updates, learned, cfg.learner.divergence_limit) if not warned else None
+        if err is not None:
+            err.arm = arm
+            if cfg.learner.on_divergence == "stop":
+                raise err
+            warned = True
+            if on_divergence is not None:
+                on_divergence(err)
         if updates >= mark or env_steps >= plan.total_env_steps or updates >= plan.updates:
             evaluate(updates, env_steps)
             mark = (updates // every + 1) * every
@@ -237,7 +255,8 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
 
 
 def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None, *,
-                  rllib_eval_episodes: int = 0, evaluator: Evaluator | None = None) -> ArmResult:
+                  rllib_eval_episodes: int = 0, evaluator: Evaluator | None = None,
+                  on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> ArmResult:
     """Arm `rllib_dqn`: RLlib's DQN with our dqn arm's settings and initial weights, our evaluator.
 
     rllib_eval_episodes > 0 also runs RLlib's own greedy evaluation each iteration (reported as
@@ -254,7 +273,7 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
         seed_replay(algo, cfg)
         map_err = q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim)
         checked = {k: v for k, v in field_mapping(cfg, algo.config).items() if v[0] != v[1]}
-        rows, env_steps, updates = train_and_evaluate(algo, cfg, plan, "rllib_dqn", on_eval, evaluator)
+        rows, env_steps, updates = train_and_evaluate(algo, cfg, plan, "rllib_dqn", on_eval, evaluator, on_divergence)
         map_err = max(map_err, q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim))
         buffer = replay_contents(algo.local_replay_buffer)
     finally:
@@ -282,4 +301,4 @@ def not_replicated(cfg: Config) -> list[str]:
 def run_arm(ctx) -> ArmResult:
     """`registry.ARMS`-style entry: a `context.Context` in, rows logged to its recorder and evaluator."""
     return run_rllib_dqn(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder is not None else None,
-                         evaluator=ctx.evaluator)
+                         evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_dqn:train", err))

@@ -45,6 +45,17 @@ def cql_penalty(q_all: torch.Tensor, q_taken: torch.Tensor) -> torch.Tensor:
     return (torch.logsumexp(q_all, dim=1) - q_taken).mean()
 
 
+def divergence(update: int, values: dict[str, float], limit: float | None) -> DivergenceError | None:
+    """The first of `values` that diverged: a non-finite value, or a Q value (not the loss) beyond `limit`
+    (learner.divergence_limit; None: only non-finite values count)."""
+    for name, v in values.items():
+        if not math.isfinite(v):
+            return DivergenceError(update=update, quantity=name, value=v)
+        if limit is not None and name != "learner/td_loss" and abs(v) > limit:
+            return DivergenceError(update=update, quantity=name, value=v, limit=limit)
+    return None
+
+
 class DQNLearner:
     def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int,
                  q_bounds: tuple[float, float] | None = None, value_target: str | None = None,
@@ -125,21 +136,13 @@ class DQNLearner:
                 "learner/q_max": q_max, "learner/q_min": q_min}
 
     def _check(self, update: int, values: dict[str, float], limit: bool = True) -> None:
-        """Divergence: a non-finite value, or a Q value (not the loss) beyond learner.divergence_limit."""
         if self.diverged is not None:
             return  # on_divergence warn: reported once
-        bound = self.cfg.divergence_limit if limit else None
-        for name, v in values.items():
-            if not math.isfinite(v):
-                err = DivergenceError(update=update, quantity=name, value=v)
-            elif bound is not None and name != "learner/td_loss" and abs(v) > bound:
-                err = DivergenceError(update=update, quantity=name, value=v, limit=bound)
-            else:
-                continue
+        err = divergence(update, values, self.cfg.divergence_limit if limit else None)
+        if err is not None:
             self.diverged = err
             if self.cfg.on_divergence == "stop":
                 raise err
-            return
 
     def max_target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
         """max_a Q_target(obs, a) for a whole pool (leaf values of the tree returns)."""

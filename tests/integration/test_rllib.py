@@ -146,6 +146,22 @@ def test_tiny_run_rllib_dqn_reports_our_rows(ray_local):
     assert len(res.extra["buffer"]) == 300
 
 
+def test_rllib_dqn_divergence_stops_or_warns_like_our_learner(ray_local):
+    """RLlib's mean Q above learner.divergence_limit (set absurdly low: every Q is beyond it) is a divergence:
+    on_divergence stop ends the arm at the first training_step that learned, warn reports it once and goes on."""
+    from rrt_ray.errors import DivergenceError
+
+    tiny = dict(TINY, learner=dict(TINY["learner"], divergence_limit=1e-9))
+    with pytest.raises(DivergenceError) as caught:
+        rb.run_rllib_dqn(build_config(tiny))
+    err = caught.value
+    assert err.arm == "rllib_dqn" and err.quantity == "learner/q_mean" and 0 < err.update < 300
+    warned = []
+    res = rb.run_rllib_dqn(build_config(dict(tiny, learner=dict(tiny["learner"], on_divergence="warn"))),
+                           on_divergence=warned.append)
+    assert res.updates == 300 and len(warned) == 1 and warned[0].quantity == "learner/q_mean"
+
+
 def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
     from rrt_ray.arms import rllib_rrt as rr
 
