@@ -55,7 +55,9 @@ class KDTreeIndex:
         if self.indexed >= n:
             return
         if self.meta[k.ROOT] < 0:  # a (re)build: in Z-order, consecutive inserts share their path
-            node_ids, points = k.spatial_order(forest.key, self.indexed, n, self.cosine)
+            node_ids, points, codes = k.spatial_order(forest.key, self.indexed, n, self.cosine)
+            by = np.argsort(codes, kind="stable")
+            node_ids, points = node_ids[by], np.ascontiguousarray(points[by])
             done = 0
             while done < len(node_ids):
                 done = k.insert_points(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,

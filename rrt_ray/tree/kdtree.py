@@ -58,9 +58,26 @@ def _new_node(nodes, box, meta, parent, depth):
     nodes[i, START] = -1
     nodes[i, CAP] = 0
     nodes[i, DEPTH] = depth
-    box[i, PTS_LO, :] = np.inf  # no points yet: every search prunes it
-    box[i, PTS_HI, :] = -np.inf
+    for j in range(box.shape[2]):  # no points yet: every search prunes it
+        box[i, PTS_LO, j] = np.inf
+        box[i, PTS_HI, j] = -np.inf
     return i
+
+
+@njit(cache=True)
+def _copy_box(box, dst, src, first_row):
+    """box rows first_row.. of node src into node dst (explicit loops: slices compile slowly in numba)."""
+    for r in range(first_row, box.shape[1]):
+        for j in range(box.shape[2]):
+            box[dst, r, j] = box[src, r, j]
+
+
+@njit(cache=True)
+def _move(ids, pts, dst, src):
+    """Arena slot src into slot dst."""
+    ids[dst] = ids[src]
+    for j in range(pts.shape[1]):
+        pts[dst, j] = pts[src, j]
 
 
 @njit(cache=True)
@@ -136,11 +153,23 @@ def _feature(key, i, cosine, x):
 
 
 @njit(cache=True)
+def _bounds(pts, first, stop):
+    """The bounding box (low, high corners) of pts[first:stop] (not empty)."""
+    lo, hi = pts[first].copy(), pts[first].copy()
+    for r in range(first + 1, stop):
+        for j in range(pts.shape[1]):
+            lo[j] = min(lo[j], pts[r, j])
+            hi[j] = max(hi[j], pts[r, j])
+    return lo, hi
+
+
+@njit(cache=True)
 def spatial_order(key, start, stop, cosine):
     """The forest's nodes in [start, stop) that have a point (valid, finite) and their points, in Z-order
     (Morton codes over their bounding box): a build inserts them in this order, so consecutive inserts walk
     mostly the same path and find it in cache. The tree does not depend on the order (cells split at their
-    midpoints)."""
+    midpoints). Returns the node ids, their points and their codes, unsorted: the caller sorts with numpy
+    (numba's argsort would add seconds to the first compile)."""
     d = key.shape[1] - 1
     x = np.empty(d)
     found = np.empty(stop - start, np.int64)
@@ -149,16 +178,18 @@ def spatial_order(key, start, stop, cosine):
     for i in range(start, stop):
         if _feature(key, i, cosine, x):
             found[m] = i
-            pts[m, :] = x
+            for j in range(d):
+                pts[m, j] = x[j]
             m += 1
-    if m == 0:
-        return found[:0], pts[:0]
-    lo, hi = pts[0].copy(), pts[0].copy()
-    for r in range(1, m):
-        lo, hi = np.minimum(lo, pts[r]), np.maximum(hi, pts[r])
-    bits = min(21, 63 // d)
-    scale = np.where(hi > lo, (2.0 ** bits - 1.0) / np.where(hi > lo, hi - lo, 1.0), 0.0)
     codes = np.zeros(m, np.int64)
+    if m == 0:
+        return found[:0], pts[:0], codes
+    lo, hi = _bounds(pts, 0, m)
+    bits = min(21, 63 // d)
+    scale = np.zeros(d)
+    for j in range(d):
+        if hi[j] > lo[j]:
+            scale[j] = (2.0 ** bits - 1.0) / (hi[j] - lo[j])
     q = np.zeros(d, np.int64)
     for r in range(m):
         for j in range(d):
@@ -168,8 +199,7 @@ def spatial_order(key, start, stop, cosine):
             for j in range(d):
                 c = (c << 1) | ((q[j] >> b) & 1)
         codes[r] = c
-    by = np.argsort(codes)
-    return found[:m][by], pts[:m][by]
+    return found[:m], pts[:m], codes
 
 
 @njit(cache=True)
@@ -181,13 +211,16 @@ def insert_points(nodes, box, split, ids, pts, meta, fmeta, node_ids, points, fi
     if meta[ROOT] < 0:
         if first >= m:
             return m
-        lo, hi = points[first].copy(), points[first].copy()
-        for r in range(first + 1, m):
-            lo, hi = np.minimum(lo, points[r]), np.maximum(hi, points[r])
-        pad = 0.5 * max((hi - lo).max(), 1e-6 * (1.0 + max(np.abs(lo).max(), np.abs(hi).max())))
+        lo, hi = _bounds(points, first, m)
+        side, size = 0.0, 0.0
+        for j in range(lo.shape[0]):
+            side = max(side, hi[j] - lo[j])
+            size = max(size, abs(lo[j]), abs(hi[j]))
+        pad = 0.5 * max(side, 1e-6 * (1.0 + size))
         root = _new_node(nodes, box, meta, -1, 0)
-        box[root, CELL_LO, :] = lo - pad
-        box[root, CELL_HI, :] = hi + pad
+        for j in range(lo.shape[0]):
+            box[root, CELL_LO, j] = lo[j] - pad
+            box[root, CELL_HI, j] = hi[j] + pad
         meta[ROOT] = root
     for r in range(first, m):
         if not _insert(nodes, box, split, ids, pts, meta, fmeta, node_ids[r], points[r]):
@@ -224,8 +257,8 @@ def _grow_root(nodes, box, split, meta, x):
         ext = box[root, CELL_HI, a] - box[root, CELL_LO, a]
         top = _new_node(nodes, box, meta, -1, 0)
         side = _new_node(nodes, box, meta, top, 1)
-        box[top, :, :] = box[root, :, :]  # the old root's points are the new root's
-        box[side, CELL_LO:CELL_HI + 1, :] = box[root, CELL_LO:CELL_HI + 1, :]
+        _copy_box(box, top, root, PTS_LO)  # the old root's points are the new root's
+        _copy_box(box, side, root, CELL_LO)
         if x[a] < box[root, CELL_LO, a]:  # a new cell below the old one, at least as wide
             box[top, CELL_LO, a] = x[a] - ext
             box[side, CELL_LO, a] = x[a] - ext
@@ -273,8 +306,8 @@ def _make_room(nodes, box, split, ids, pts, meta, node, x):
         if not _room(nodes, ids, meta, 0, grown):
             return -1
         s2 = _take_region(meta, ids, grown)
-        ids[s2:s2 + cnt] = ids[start:start + cnt]
-        pts[s2:s2 + cnt, :] = pts[start:start + cnt, :]
+        for r in range(cnt):
+            _move(ids, pts, s2 + r, start + r)
         if cap:
             _give_region(meta, ids, start, cap)
         nodes[node, START], nodes[node, CAP] = s2, grown
@@ -290,24 +323,24 @@ def _make_room(nodes, box, split, ids, pts, meta, node, x):
     depth = nodes[node, DEPTH] + 1
     c0 = _new_node(nodes, box, meta, node, depth)
     c1 = _new_node(nodes, box, meta, node, depth)
-    box[c0, CELL_LO:CELL_HI + 1, :] = box[node, CELL_LO:CELL_HI + 1, :]
-    box[c1, CELL_LO:CELL_HI + 1, :] = box[node, CELL_LO:CELL_HI + 1, :]
+    _copy_box(box, c0, node, CELL_LO)
+    _copy_box(box, c1, node, CELL_LO)
     box[c0, CELL_HI, a] = mid
     box[c1, CELL_LO, a] = mid
-    for c, n in ((c0, n0), (c1, n1)):
-        if n:
-            nodes[c, CAP] = _region_cap(n)
-            nodes[c, START] = _take_region(meta, ids, nodes[c, CAP])
+    if n0:
+        nodes[c0, CAP] = _region_cap(n0)
+        nodes[c0, START] = _take_region(meta, ids, nodes[c0, CAP])
+    if n1:
+        nodes[c1, CAP] = _region_cap(n1)
+        nodes[c1, START] = _take_region(meta, ids, nodes[c1, CAP])
     w0, w1 = nodes[c0, START], nodes[c1, START]
     for s in range(start, start + cnt):
         if pts[s, a] < mid:
-            ids[w0] = ids[s]
-            pts[w0, :] = pts[s, :]
+            _move(ids, pts, w0, s)
             _widen(box, c0, pts[s])
             w0 += 1
         else:
-            ids[w1] = ids[s]
-            pts[w1, :] = pts[s, :]
+            _move(ids, pts, w1, s)
             _widen(box, c1, pts[s])
             w1 += 1
     nodes[c0, COUNT], nodes[c1, COUNT] = n0, n1
@@ -353,7 +386,8 @@ def _insert(nodes, box, split, ids, pts, meta, fmeta, i, x):
             break  # a split (1) makes the leaf a node the walk goes on through
     s = nodes[node, START] + nodes[node, COUNT]
     ids[s] = i
-    pts[s, :] = x
+    for j in range(d):
+        pts[s, j] = x[j]
     nodes[node, COUNT] += 1
     _widen(box, node, x)
     sq = 0.0
@@ -440,8 +474,7 @@ def _search(nodes, box, split, ids, pts, meta, fmeta, key, excluded, t, tp, tt, 
             i = ids[s0 + jb]
             if key[i, last] <= INVALID:  # invalidated since it was inserted: out of the leaf for good
                 cnt -= 1
-                ids[s0 + jb] = ids[s0 + cnt]
-                pts[s0 + jb, :] = pts[s0 + cnt, :]
+                _move(ids, pts, s0 + jb, s0 + cnt)
                 scratch[jb] = scratch[cnt]
                 p = node
                 while p >= 0:
