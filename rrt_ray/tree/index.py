@@ -113,7 +113,7 @@ class KDTreeIndex:
         if self.meta[k.ROOT] < 0 or not m:
             return []
         n = forest.n_nodes
-        t_all = np.asarray(targets, np.float64).reshape(m, self.feat_dim)
+        t_all = np.ascontiguousarray(targets, np.float64).reshape(m, self.feat_dim)  # one compiled layout
         if len(self._mark) < n:
             self._mark = np.zeros(2 * n, bool)
         if len(self._picks) < m:
@@ -124,11 +124,13 @@ class KDTreeIndex:
         r = 0
         try:
             while r < m:
-                r, ties = k.nearest(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta, forest.key, mark,
-                                    t_all, self.cosine, r, self._cand_ids, self._cand_sc, self._scratch, self._stack, picks)
+                r, ties = k.nearest(self.nodes, self.box, self.split, self.ids, self.pts, self.meta, self.fmeta,
+                                    forest.key, mark, t_all, self.cosine, r, self._cand_ids, self._cand_sc,
+                                    self._scratch, self._stack, picks)
                 if ties == k.MORE_CANDIDATES:
                     size = 2 * len(self._cand_ids)
-                    self._cand_ids, self._cand_sc, self._scratch = np.zeros(size, np.int64), np.zeros(size), np.zeros(size)
+                    self._cand_ids, self._cand_sc = np.zeros(size, np.int64), np.zeros(size)
+                    self._scratch = np.zeros(size)
                 elif ties == k.DEEPER_STACK:
                     self._stack = np.zeros(2 * len(self._stack), np.int64)
                 elif ties == k.NO_VALID:
