@@ -196,12 +196,12 @@ class Forest:
         Equal best scores are broken uniformly at random with `rng` (argmax alone would take the
         oldest node, and saturated features tie often: the forest then grows oldest-node-first).
         """
-        q = self._query
-        q[:-1] = target_feature
-        q[:-1] *= self.scale
         if self.index is not None:
             got = self.nearest_many(np.asarray(target_feature)[None], rng)
             return got[0] if got else -1
+        q = self._query
+        q[:-1] = target_feature
+        q[:-1] *= self.scale
         scores = self.key[: self.n_nodes] @ q
         i = int(scores.argmax())
         best = scores[i]
