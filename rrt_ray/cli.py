@@ -51,9 +51,21 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler, `ray job stop`, Kubernetes): unwinds like Ctrl-C, so the same cleanup and hint run."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     args = _parser().parse_args(argv)
     args.continue_with = lambda: ""  # after Ctrl-C: "; continue with: <command>", once there is one
+    if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return {"run": _run, "sweep": _sweep, "report": _report, "configs": _configs}[args.command](args)
     except ConfigError as err:
@@ -63,9 +75,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rrt-ray: error: {err}; the run was stopped, its summary says so (lower learner.lr, or "
               f"learner.on_divergence=warn to go on)", file=sys.stderr)
         raise SystemExit(1)
-    except KeyboardInterrupt:
-        print(f"rrt-ray: interrupted{args.continue_with()}", file=sys.stderr)
-        raise SystemExit(130)
+    except KeyboardInterrupt as err:
+        terminated = isinstance(err, Terminated)
+        print(f"rrt-ray: {'terminated (SIGTERM)' if terminated else 'interrupted'}{args.continue_with()}",
+              file=sys.stderr)
+        raise SystemExit(143 if terminated else 130)
     except OSError as err:  # a folder that cannot be written, a full disk: one line, not a traceback
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
         print(f"rrt-ray: error: {err.strerror or err}{where}", file=sys.stderr)

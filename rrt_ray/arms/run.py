@@ -80,7 +80,9 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
         ckpt.clear(cfg)
     elif (run_dir / "evaluations.csv").exists():
         (run_dir / "evaluations.csv").unlink()  # rewritten below from the checkpoint, without the lost tail
-    RESTARTS.events[:] = finished[list(finished)[-1]]["restart_events"] if finished else []
+    # arms.json keeps its keys sorted: the last finished arm is the last of run.arms that is in it
+    last = next((finished[a] for a in reversed(cfg.run.arms) if a in finished), None)
+    RESTARTS.events[:] = last["restart_events"] if last else []
     recorder = Recorder(run_dir, on_row=on_row)
     ctx = Context(cfg, recorder, show_progress(cfg))
     ctx.checkpoint = ckpt
@@ -95,7 +97,8 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                "solved_threshold": ctx.spec.solved_threshold, "eval_episodes": cfg.eval.episodes,
                "validation_episodes": cfg.eval.validation_episodes,
                "paper_style_seed": cfg.eval.paper_style_seed, "arms": {}, "notes": notes}
-    t0 = time.perf_counter()
+    # a resumed run's clock goes on from where the last finished arm left it
+    t0 = time.perf_counter() - (last["run_wall_s"] if last else 0.0)
     diverged: DivergenceError | None = None
     started_ray = False
     if cfg.explorer.num_actors > 0:
@@ -107,10 +110,12 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
             if arm in finished:  # resumed: this arm finished before the interruption
                 summary["arms"][arm] = finished[arm]["summary"]
                 checkpoint.replay_rows(recorder, finished[arm]["rows"])
+                ctx.divergences[:] = finished[arm]["divergences"]
                 ctx.evaluator.env_steps = finished[arm]["eval_env_steps"]
                 print(f"[rrt-ray] {arm}: finished before the interruption (from the checkpoint)", file=sys.stderr)
                 continue
             runner = arm_runner(arm, cfg.run.mode)
+            first_row = len(recorder.rows)  # every row the arm logs, of every phase, goes into its checkpoint
             try:
                 result = runner(ctx)
             except DivergenceError as err:  # learner.on_divergence stop: this arm ends here, and so does the run
@@ -121,7 +126,8 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 break
             summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
             _save_buffers(run_dir, {arm: result.extra.get("buffer")})
-            ckpt.finish_arm(arm, summary["arms"][arm], result.rows, ctx.evaluator.env_steps, RESTARTS.events)
+            ckpt.finish_arm(arm, summary["arms"][arm], recorder.rows[first_row:], ctx.evaluator.env_steps,
+                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences)
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
                   f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
                   file=sys.stderr)

@@ -166,7 +166,7 @@ def read_arms(path: Path) -> dict:
         if data["sha256"] != _sha(json.dumps(data["arms"], sort_keys=True)):
             raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
         data = data["arms"]
-    keys = {"summary", "rows", "eval_env_steps", "restart_events"}
+    keys = {"summary", "rows", "eval_env_steps", "restart_events", "run_wall_s", "divergences"}
     if not isinstance(data, dict) or not all(isinstance(v, dict) and keys <= set(v) for v in data.values()):
         raise CorruptCheckpoint(f"{path}: not a map of finished arms (each with {', '.join(sorted(keys))})")
     return data
@@ -192,10 +192,13 @@ class RunCheckpoint:
         return dict(self._finished)
 
     def finish_arm(self, arm: str, summary: dict, rows: list[dict], eval_env_steps: int,
-                   restart_events: list[dict]) -> None:
+                   restart_events: list[dict], run_wall_s: float = 0.0, divergences: list[dict] = ()) -> None:
+        """rows: every CSV row the arm wrote (all its phases); run_wall_s: the run's clock when it finished;
+        divergences: the run's warn-mode divergences so far (a resume puts them back in the summary)."""
         done = self.finished()
         done[arm] = json.loads(json.dumps({"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
-                                           "restart_events": restart_events}, default=_jsonable))
+                                           "restart_events": restart_events, "run_wall_s": float(run_wall_s),
+                                           "divergences": list(divergences)}, default=_jsonable))
         atomic_write(self.dir / "arms.json", _arms_json(done))
         self._finished = done
         self._loops.pop(arm, None)
