@@ -112,6 +112,10 @@ def _run(args) -> int:
 
     check_runnable(cfg)
     if args.print_config:
+        if cfg.run.env_steps is not None:
+            from rrt_ray.config import BUDGET_RULE
+
+            print(f"# sizes derived from the budget: {BUDGET_RULE}")
         print(cfg.to_yaml(), end="")
         return 0
     if not args.resume:

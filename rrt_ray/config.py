@@ -37,6 +37,10 @@ class RunConfig(_Section):
     """rrt arm: `paper` = frozen guide, fixed forest, fresh learner; `online` = the learner guides the forest as it learns"""
     progress: Optional[bool] = None
     """progress bars; None = only on an interactive terminal outside CI"""
+    env_steps: Optional[int] = Field(default=None, ge=1)
+    """one env-step budget for every arm, every phase counted: sets tree.n_samples (after guide.pool_size),
+    baselines.dqn_env_steps and fixed_buffer_size, and derives learner.updates and eval_every from it (see
+    BUDGET_RULE) wherever the config does not set them itself; None = each size as given"""
 
     @field_validator("arms")
     @classmethod
@@ -89,10 +93,22 @@ class LearnerConfig(_Section):
     loss: Literal["mse", "huber"] = "mse"
     double_q: bool = False
     grad_clip: Optional[float] = Field(default=None, gt=0)
-    target: Literal["td", "tree_return", "td_tree_bound"] = "td"
+    target: Literal["td", "tree_return", "td_tree_bound", "graph", "td_graph_bound"] = "td"
     """value target on fixed pools (rrt, fixed_buffer arms; the dqn arm's circular buffer stays td):
     td (the paper); tree_return = the best discounted return found below each edge (deterministic envs only,
-    leaves bootstrapped from the target net); td_tree_bound = max(td, tree_return), optimality tightening"""
+    leaves bootstrapped from the target net); td_tree_bound = max(td, tree_return), optimality tightening;
+    graph = r + gamma V(s') with V from value iteration over the forest merged into a graph (states in one
+    graph_resolution cell are one vertex, so branches share values; untried actions filled per tree_leaf);
+    td_graph_bound = max(td, graph)"""
+    graph_resolution: Optional[float] = Field(default=None, ge=0)
+    """graph targets: side of the merge cell in observation units normalised to the pool's range; 0 = only
+    coinciding states merge; None = half the median step length, or 0 for grid-valued observations"""
+    margin_weight: float = Field(default=0.0, ge=0)
+    """weight of a large-margin loss (DQfD) on the forest's goal paths: max_a [Q(s,a) + margin*(a != a_E)] -
+    Q(s, a_E) for the graph-greedy action a_E of every state whose greedy chain reaches termination (goal envs;
+    needs a graph target); 0 = off"""
+    margin: float = Field(default=0.8, gt=0)
+    """the margin of margin_weight's loss (DQfD: 0.8)"""
     cql_weight: float = Field(default=0.0, ge=0)
     """weight of a CQL(H) penalty, logsumexp Q - Q(s, a); 0 = off. Counters offline over-estimation"""
     target_tau: Optional[float] = Field(default=None, gt=0, le=1)
@@ -189,6 +205,9 @@ class EvalConfig(_Section):
     validation_seed_base: int = Field(default=2_000_000, ge=0)
     """validation seeds are validation_seed_base .. validation_seed_base+validation_episodes-1; they must lie
     above the test seeds (and so above every training seed)"""
+    forest_policy: bool = False
+    """rrt arm with graph targets: at every evaluation also score the forest policy (the graph's Q at the
+    observation's vertex, the network's elsewhere) as phase `forest`; the selected snapshot may be either"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 
@@ -278,9 +297,47 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size; baselines.dqn_env_steps = "
+               "baselines.fixed_buffer_size = S; learner.updates = clamp(S // 8, 2000, 8000); "
+               "learner.eval_every = updates // 20 (only where the config leaves them unset)")
+
+
+def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
+    """The sizes run.env_steps derives (BUDGET_RULE), for the keys `data` leaves unset; {} without a budget."""
+    steps = (data.get("run") or {}).get("env_steps") if isinstance(data.get("run"), dict) else None
+    if steps is None:
+        return {}
+    try:
+        steps = int(steps)
+    except (TypeError, ValueError):
+        return {}  # the model's own validation names the bad value
+    given = lambda section, key: isinstance(data.get(section), dict) and data[section].get(key) is not None
+    pool = int((data.get("guide") or {}).get("pool_size", GuideConfig().pool_size)) if isinstance(
+        data.get("guide"), dict) else GuideConfig().pool_size
+    if steps - pool < 1:
+        raise ConfigError(f"run.env_steps={steps}: must exceed guide.pool_size={pool} (the tree needs steps of its own)")
+    updates = int((data.get("learner") or {}).get("updates")) if given("learner", "updates") else \
+        min(max(steps // 8, 2000), 8000)
+    derived = {"tree.n_samples": steps - pool, "baselines.dqn_env_steps": steps,
+               "baselines.fixed_buffer_size": steps, "learner.updates": updates,
+               "learner.eval_every": max(updates // 20, 1)}
+    out = {}
+    for dotted, value in derived.items():
+        section, key = dotted.split(".")
+        if not given(section, key):
+            out[dotted] = value
+        elif dotted in ("tree.n_samples", "baselines.dqn_env_steps", "baselines.fixed_buffer_size") and \
+                str(data[section][key]) != str(value):
+            raise ConfigError(f"{dotted}={data[section][key]}: conflicts with run.env_steps={steps} (which sets it "
+                              f"to {value}); give one or the other")
+    return out
+
+
 def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> Config:
     data = copy.deepcopy(data or {})
     for key, value in (overrides or {}).items():
+        _set_dotted(data, key, value)
+    for key, value in budget_sizes(data).items():  # written out: the saved config says what ran
         _set_dotted(data, key, value)
     try:
         cfg = Config.model_validate(data)
@@ -313,7 +370,15 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.target != "td" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns are computed on fixed pools; "
                           f"run.mode='online' (a growing buffer) allows only 'td'")
-    if cfg.learner.tree_leaf == "lower_bound" and (spec.reward_range is None or cfg.env.reward_shaping != "none"):
+    graph = cfg.learner.target in ("graph", "td_graph_bound")  # their bound may come from the pool's rewards
+    if cfg.eval.forest_policy and not graph:
+        raise ConfigError(f"eval.forest_policy=True: the forest policy acts by graph values; needs learner.target "
+                          f"'graph' or 'td_graph_bound' (got {cfg.learner.target!r})")
+    if cfg.learner.margin_weight > 0 and not graph:
+        raise ConfigError(f"learner.margin_weight={cfg.learner.margin_weight}: the goal paths come from graph values; "
+                          f"needs learner.target 'graph' or 'td_graph_bound' (got {cfg.learner.target!r})")
+    if cfg.learner.tree_leaf == "lower_bound" and not graph and (
+            spec.reward_range is None or cfg.env.reward_shaping != "none"):
         raise ConfigError(f"learner.tree_leaf='lower_bound': needs standard rewards and an env that registers a "
                           f"reward_range (got {cfg.env.id}, env.reward_shaping={cfg.env.reward_shaping!r})")
     if cfg.learner.target != "td" and not spec.deterministic:

@@ -61,6 +61,7 @@ class Context:
         self.spec = get_spec(cfg.env.id)
         probe = make_env(cfg.env)
         self.obs_dim, self.n_actions = probe.obs_dim, probe.n_actions
+        self.max_episode_steps = probe.max_episode_steps
         space = probe.env.observation_space
         self.obs_bounds = (np.asarray(space.low, np.float64).reshape(-1), np.asarray(space.high, np.float64).reshape(-1))
         self.seeds = Seeds.from_root(cfg.run.seed)
@@ -84,10 +85,11 @@ class Context:
         return tqdm(total=total, desc=desc, disable=not self.progress, leave=False, dynamic_ncols=True)
 
     def evaluate(self, arm: str, phase: str, learner: DQNLearner, env_steps: int, t0: float,
-                 metrics: dict | None = None) -> dict:
+                 metrics: dict | None = None, policy=None) -> dict:
+        """One evaluation row of the learner's greedy policy (or of `policy`, obs -> action values)."""
         row = {"arm": arm, "phase": phase, "updates": learner.updates, "env_steps": env_steps,
                "wall_s": round(time.perf_counter() - t0, 3)}
-        row.update(self.evaluator(learner.get_weights()[1]))
+        row.update(self.evaluator(learner.get_weights()[1]) if policy is None else self.evaluator.score(policy))
         row.update(metrics or {})
         key = f"{arm}:{phase}"
         if learner.q_bound_exceeded_at is not None and key not in self._warned_q:
@@ -127,7 +129,11 @@ def arm_summary(result: ArmResult, threshold: float) -> dict:
     """Final snapshot (test seeds), the validation-selected snapshot and updates-to-solve (picked on the
     validation seeds, reported on the test seeds), paper_style, env steps, extras."""
     evals = [r for r in result.rows]
-    last = evals[-1]
+    last = [r for r in evals if r.get("phase") != "forest"][-1]  # the final snapshot is the network's
+    forest = [r for r in evals if r.get("phase") == "forest"]
+    if forest:
+        result.extra["forest_eval_return_mean"] = forest[-1]["eval/return_mean"]
+        result.extra["forest_eval_return_std"] = forest[-1]["eval/return_std"]
     return {
         "eval_return_mean": last["eval/return_mean"],
         "eval_return_std": last["eval/return_std"],

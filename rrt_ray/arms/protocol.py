@@ -20,6 +20,9 @@ from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import DQNLearner
+from rrt_ray.learner.forest_policy import ForestQ
+from rrt_ray.learner.graph_values import GraphTargets
+from rrt_ray.learner.network import NumpyQ
 from rrt_ray.learner.tree_backup import SubtreeReturns
 from rrt_ray.types import Transitions
 
@@ -49,17 +52,38 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     buffer.add(data)  # a fixed pool: slot i holds data[i]
     rng = np.random.default_rng(ctx.seeds.minibatch)
     t0 = time.perf_counter()
-    tree = None if learner.value_target == "td" else TreeReturns(data, learner, ctx.q_bounds)
-    rows = [ctx.evaluate(arm, phase, learner, env_steps, t0)]
+    graph = None
+    if learner.value_target in ("graph", "td_graph_bound"):
+        graph = GraphTargets(data, learner, ctx.q_bounds[0] if ctx.q_bounds else None,
+                             max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
+        tree = graph
+    else:
+        tree = None if learner.value_target == "td" else TreeReturns(data, learner, ctx.q_bounds)
+    forest = ctx.cfg.eval.forest_policy and graph is not None and phase == "fresh"
+
+    def evaluate(metrics=None) -> None:
+        rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
+        if forest:  # the same snapshot acting through the forest where it holds the state
+            if graph.result is None:
+                graph.refresh()
+            policy = ForestQ(graph.graph, graph.result.q, NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation))
+            rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, {**(metrics or {}), **graph.stats()},
+                                     policy=policy))
+
+    rows: list[dict] = []
+    evaluate()
+    margin = cfg.margin_weight > 0 and graph is not None
     with ctx.bar(updates, f"{arm}:{phase} updates") as bar:
         for u in range(1, updates + 1):
             batch = buffer.sample(cfg.batch_size, rng)
             if tree is not None:
                 batch["tree_return"] = tree.at(batch["index"], update=u - 1)
+            if margin:
+                batch.update(graph.expert_batch(cfg.batch_size, rng))
             metrics = learner.update(batch)
             bar.update(1)
             if u % cfg.eval_every == 0 or u == updates:
-                rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
+                evaluate(metrics)
     return rows
 
 
@@ -105,7 +129,7 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
                                  weights=weights, version=version,
                                  goal_on_termination=ctx.spec.goal_on_termination)
     phases["tree"] = len(forest)
-    # (c) a fresh agent trained on the forest only
+    # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest)
     fresh = ctx.new_learner()
     rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()))
     return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,

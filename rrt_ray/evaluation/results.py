@@ -122,6 +122,7 @@ def selection_figures(rows: list[dict], threshold: float | None) -> dict:
         "selected_eval_std": None if sel is None else float(sel["eval/return_std"]),
         "selected_val_mean": None if sel is None else _val(sel),
         "selected_updates": None if sel is None else int(sel["updates"]),
+        "selected_phase": None if sel is None else sel.get("phase"),
         "updates_to_solve": None if solved is None else int(solved["updates"]),
         "solve_test_mean": None if solved is None else float(solved["eval/return_mean"]),
     }

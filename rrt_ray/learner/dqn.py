@@ -35,9 +35,16 @@ def value_targets(td: torch.Tensor, tree_return: torch.Tensor | None, mode: str)
         return td
     if tree_return is None:
         raise ValueError(f"learner.target={mode!r} needs the batch's tree_return")
-    if mode == "tree_return":
+    if mode in ("tree_return", "graph"):
         return tree_return
     return torch.maximum(td, tree_return)  # optimality tightening: a real return is a lower bound
+
+
+def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's large-margin loss: max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E); zero once a_E leads by margin."""
+    bonus = torch.full_like(q_all, margin)
+    bonus.scatter_(1, expert_action[:, None], 0.0)
+    return ((q_all + bonus).max(dim=1).values - q_all.gather(1, expert_action[:, None]).squeeze(1)).mean()
 
 
 def cql_penalty(q_all: torch.Tensor, q_taken: torch.Tensor) -> torch.Tensor:
@@ -105,6 +112,10 @@ class DQNLearner:
         q_taken = q_all.gather(1, action[:, None]).squeeze(1)
         td_loss = F.mse_loss(q_taken, y) if cfg.loss == "mse" else F.smooth_l1_loss(q_taken, y)
         loss = td_loss + cfg.cql_weight * cql_penalty(q_all, q_taken) if cfg.cql_weight > 0 else td_loss
+        if cfg.margin_weight > 0 and len(batch.get("expert_obs", ())):
+            expert_q = self.q(torch.as_tensor(batch["expert_obs"]))
+            loss = loss + cfg.margin_weight * margin_loss(expert_q, torch.as_tensor(batch["expert_action"]).long(),
+                                                          cfg.margin)
         q_detached = q_all.detach()
         q_max, q_min = q_detached.max().item(), q_detached.min().item()
         # checked before the step: with on_divergence stop, the weights stay those of the last sound update
@@ -143,6 +154,18 @@ class DQNLearner:
             self.diverged = err
             if self.cfg.on_divergence == "stop":
                 raise err
+
+    @property
+    def n_actions(self) -> int:
+        return self.q.net[-1].out_features
+
+    def target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
+        """Q_target(obs, a) for every action, (n, A) float64 (the graph values' fill for untried actions)."""
+        out = np.empty((len(obs), self.n_actions), np.float64)
+        with torch.no_grad():
+            for i in range(0, len(obs), chunk):
+                out[i:i + chunk] = self.target(torch.as_tensor(obs[i:i + chunk])).numpy()
+        return out
 
     def max_target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
         """max_a Q_target(obs, a) for a whole pool (leaf values of the tree returns)."""

@@ -80,3 +80,20 @@ def test_tree_returns_refuse_a_stochastic_env(monkeypatch):
         spec.id, spec.factory, spec.state_dim, spec.solved_threshold, spec.goal_on_termination, deterministic=False))
     with pytest.raises(ConfigError, match="tree returns need a deterministic env"):
         build_config({"learner": {"target": "tree_return"}})
+
+
+def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale():
+    from rrt_ray.config import build_config
+
+    cfg = build_config({"run": {"env_steps": 20000}, "guide": {"pool_size": 0}, "tree": {"metric": "euclidean_state"}})
+    assert (cfg.tree.n_samples, cfg.baselines.dqn_env_steps, cfg.baselines.fixed_buffer_size) == (20000,) * 3
+    assert (cfg.learner.updates, cfg.learner.eval_every) == (2500, 125)
+    assert build_config({"run": {"env_steps": 20000}}).tree.n_samples == 15000  # after the guide's pool
+    kept = build_config({"run": {"env_steps": 20000}, "learner": {"updates": 300}})
+    assert (kept.learner.updates, kept.learner.eval_every) == (300, 15)
+    again = build_config(cfg.to_dict())  # a saved config reloads to itself
+    assert again == cfg
+    with pytest.raises(ConfigError, match=r"tree.n_samples=5: conflicts with run.env_steps=20000"):
+        build_config({"run": {"env_steps": 20000}, "tree": {"n_samples": 5}})
+    with pytest.raises(ConfigError, match=r"run.env_steps=100: must exceed guide.pool_size=5000"):
+        build_config({"run": {"env_steps": 100}})

@@ -1,0 +1,43 @@
+# The recipe for an env no one tuned for: set only the env and the budget,
+#   rrt-ray run best/default --set env.id=my_mod:MyEnv-v0 --set run.env_steps=20000
+# run.env_steps is one budget for every arm, every phase counted; the sizes that scale with it (tree.n_samples,
+# the baselines' env steps, learner.updates, learner.eval_every) are derived by the rule --print-config shows.
+# The tree: classic RRT (euclidean_state, no guide, so every env step is the tree's), every untried action of
+# each expanded node tried (expand: all), K = 5. The learner: offline double DQN on inputs scaled by the
+# observation bounds, with graph-value targets (the forest merged into a graph, value iteration over its
+# edges, max with TD) and a margin loss on the forest's goal paths. Each evaluation also scores the forest
+# policy (the graph's values at the observation's vertex, the network's elsewhere); the validation seeds pick
+# the snapshot, network or forest. Graph values are exact for deterministic envs only (others are refused).
+run:
+  name: default
+  seed: 0
+  arms: [rrt, dqn]
+  env_steps: 20000
+env:
+  id: Acrobot-v1
+network:
+  hidden: [256, 256]
+  input_norm: obs_bounds
+learner:
+  lr: 1.0e-3
+  gamma: 0.99
+  batch_size: 1024
+  target_update_every: 10
+  loss: mse
+  double_q: true
+  clip_targets: true
+  target: td_graph_bound
+  tree_leaf: target_q
+  tree_return_every: 50
+  margin_weight: 1.0
+guide:
+  pool_size: 0
+tree:
+  rollout_k: 5
+  metric: euclidean_state
+  target: uniform_state
+  expand: all
+eval:
+  episodes: 100
+  validation_episodes: 50
+  forest_policy: true

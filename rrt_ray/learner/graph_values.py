@@ -1,0 +1,174 @@
+"""Values from the forest as a graph: merged states, Bellman optimality backups over the known edges (numpy).
+
+A forest over restorable states is a known graph. States that coincide (or fall in the same cell of a grid
+of side `resolution` over the normalised observation) become one vertex, so branches that pass through the
+same place share their values. Over the edges e = (u --a--> v) with reward r(e):
+
+    Q(u, a) = mean over the edges from u with action a of  r(e) + gamma * (1 - terminated(e)) * V(v)
+    Q(u, a) = fill(u, a)                                        for an action u has not tried
+    V(u)    = max_a Q(u, a)
+
+iterated to convergence (value iteration; vectorised over edges). Time-limit truncation bootstraps like any
+other edge; termination does not. `fill` is the network's max_a Q_target at the vertex (an estimate), or the
+lowest return the rewards allow (then, with exact merging, every value is a return some action sequence
+really achieves: a lower bound). Exact for deterministic envs with exact merging (resolution 0) only; a
+coarser grid aggregates nearby states and its values are an approximation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rrt_ray.types import Transitions
+
+
+def auto_resolution(obs: np.ndarray, next_obs: np.ndarray, low: np.ndarray, span: np.ndarray) -> float:
+    """Half the median step length (L-inf, in normalised units): cells finer than one step, so that a
+    step rarely stays inside its own cell, and coarse enough that revisits of a place merge.
+    0 (exact merging) when steps are whole units (one-hot and grid observations)."""
+    step = np.abs((next_obs - obs) / span).max(axis=1)
+    step = step[step > 0]
+    if not len(step):
+        return 0.0
+    med = float(np.median(step))
+    grid_like = np.allclose(obs, np.round(obs)) and np.allclose(next_obs, np.round(next_obs))
+    return 0.0 if grid_like else 0.5 * med
+
+
+@dataclass(frozen=True)
+class Backup:
+    q: np.ndarray  # (V, A) Q of every vertex and action (fill where untried)
+    v: np.ndarray  # (V,) max_a Q
+    sweeps: int
+    converged: bool
+
+
+class ForestGraph:
+    """The transitions of a pool merged into vertices; `backup(fill)` runs value iteration over its edges."""
+
+    def __init__(self, data: Transitions, n_actions: int, gamma: float, resolution: float | None = None,
+                 low: np.ndarray | None = None, span: np.ndarray | None = None):
+        obs = np.asarray(data.obs, np.float64)
+        nxt = np.asarray(data.next_obs, np.float64)
+        both = np.concatenate([obs, nxt]) if len(obs) else np.zeros((0, obs.shape[1]))
+        self.low = both.min(axis=0) if low is None else np.asarray(low, np.float64)
+        if span is None:
+            span = both.max(axis=0) - self.low
+        self.span = np.where(np.asarray(span, np.float64) > 0, span, 1.0)
+        self.resolution = auto_resolution(obs, nxt, self.low, self.span) if resolution is None else float(resolution)
+        self.n_actions, self.gamma = int(n_actions), float(gamma)
+        keys = self.keys(both)
+        _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        n = len(obs)
+        self.src, self.dst = inverse[:n], inverse[n:]
+        self.n_vertices = len(first)
+        self.vertex_obs = both[first].astype(np.float32)  # one representative observation per vertex
+        self.action = np.asarray(data.action, np.int64)
+        self.reward = np.asarray(data.reward, np.float64)
+        self.alive = ~np.asarray(data.terminated, bool)
+        sa = self.src * self.n_actions + self.action
+        self.sa, self.sa_index = np.unique(sa, return_inverse=True)
+        self.sa_count = np.bincount(self.sa_index, minlength=len(self.sa)).astype(np.float64)
+        self.tried = np.zeros((self.n_vertices, self.n_actions), bool)
+        self.tried.reshape(-1)[self.sa] = True
+        self._key_lookup = {k.tobytes(): i for i, k in enumerate(keys[first])}
+
+    def keys(self, x: np.ndarray) -> np.ndarray:
+        """The merge key of each row: its normalised value, exact (resolution 0) or its grid cell."""
+        z = (np.asarray(x, np.float64) - self.low) / self.span
+        if self.resolution > 0:
+            return np.floor(z / self.resolution).astype(np.int64)
+        return np.ascontiguousarray(z)
+
+    def vertex_of(self, x: np.ndarray) -> np.ndarray:
+        """Vertex id of each row's merge key, -1 where no vertex has it."""
+        keys = self.keys(x)
+        return np.array([self._key_lookup.get(k.tobytes(), -1) for k in keys], np.int64)
+
+    def backup(self, fill: np.ndarray | float, tol: float = 1e-6, max_sweeps: int = 10_000,
+               start: np.ndarray | None = None) -> Backup:
+        """Value iteration to convergence. fill: (V, A) values of untried actions (or one scalar);
+        start: initial V (a previous backup's, for a warm start), else the lowest fill value."""
+        fill = np.broadcast_to(np.asarray(fill, np.float64), (self.n_vertices, self.n_actions))
+        q = np.array(fill, np.float64)
+        flat = q.reshape(-1)
+        v = np.full(self.n_vertices, float(fill.min()) if fill.size else 0.0) if start is None else np.array(start)
+        discount = self.gamma * self.alive
+        scale = max(1.0, float(np.abs(fill).max()) if fill.size else 1.0, float(np.abs(self.reward).max(initial=0)))
+        for sweep in range(1, max_sweeps + 1):
+            edge_q = self.reward + discount * v[self.dst]
+            flat[self.sa] = np.bincount(self.sa_index, weights=edge_q, minlength=len(self.sa)) / self.sa_count
+            new_v = q.max(axis=1)
+            delta = float(np.abs(new_v - v).max()) if len(v) else 0.0
+            v = new_v
+            if delta <= tol * scale:
+                return Backup(q=q, v=v, sweeps=sweep, converged=True)
+        return Backup(q=q, v=v, sweeps=max_sweeps, converged=False)
+
+    def edge_targets(self, v: np.ndarray) -> np.ndarray:
+        """Each transition's value target r + gamma * (1 - terminated) * V(next vertex)."""
+        return self.reward + self.gamma * self.alive * v[self.dst]
+
+    def goal_edges(self, q: np.ndarray, max_len: int) -> np.ndarray:
+        """The greedy edge (tried actions only) of every vertex whose greedy chain ends in a terminated edge
+        within max_len steps: the forest's goal paths, as transition indices (where termination is success)."""
+        q_tried = np.where(self.tried, q, -np.inf)
+        sa = self.src * self.n_actions + self.action
+        first_edge = np.full(self.n_vertices * self.n_actions, -1, np.int64)
+        first_edge[sa[::-1]] = np.arange(len(sa))[::-1]  # the earliest edge of each (vertex, action)
+        has = self.tried.any(axis=1)
+        edge = np.where(has, first_edge[np.arange(self.n_vertices) * self.n_actions + q_tried.argmax(axis=1)], -1)
+        succ = np.where(edge >= 0, self.dst[np.maximum(edge, 0)], -1)
+        reaches = (edge >= 0) & ~self.alive[np.maximum(edge, 0)]
+        for _ in range(max_len):  # reaches(u) = its greedy edge terminates, or its successor reaches
+            grown = reaches | ((succ >= 0) & reaches[np.maximum(succ, 0)] & (edge >= 0))
+            if (grown == reaches).all():
+                break
+            reaches = grown
+        return np.sort(edge[reaches])
+
+
+class GraphTargets:
+    """Graph-value targets beside a fixed pool (slot i = data[i]), and the goal paths' (obs, action) pairs.
+
+    Recomputed whenever the fill it bootstraps from (the target net, tree_leaf: target_q) may have changed,
+    warm-started from the last values; computed once with lower-bound fill (then they never change)."""
+
+    def __init__(self, data: Transitions, learner, low: float | None, max_path: int):
+        cfg = learner.cfg
+        self.data, self.learner, self.max_path = data, learner, max_path
+        self.graph = ForestGraph(data, learner.n_actions, cfg.gamma, resolution=cfg.graph_resolution)
+        # the lowest return the rewards allow: the env's bound when it registers one, else the pool's rewards'
+        self.low = low if low is not None else min(0.0, float(np.min(data.reward, initial=0.0))) / (1.0 - cfg.gamma)
+        copy_every = 1 if cfg.target_tau is not None else cfg.target_update_every
+        self.refresh_every = max(copy_every, cfg.tree_return_every) if cfg.tree_leaf == "target_q" else None
+        self.result: Backup | None = None
+        self.targets: np.ndarray | None = None
+        self.expert = np.zeros(0, np.int64)
+
+    def fill(self) -> np.ndarray | float:
+        return self.learner.target_q(self.graph.vertex_obs) if self.refresh_every else self.low
+
+    def refresh(self) -> None:
+        start = None if self.result is None else self.result.v
+        self.result = self.graph.backup(self.fill(), start=start)
+        self.targets = self.graph.edge_targets(self.result.v).astype(np.float32)
+        self.expert = self.graph.goal_edges(self.result.q, self.max_path)
+
+    def at(self, index: np.ndarray, update: int) -> np.ndarray:
+        if self.result is None or (self.refresh_every and update % self.refresh_every == 0):
+            self.refresh()
+        return self.targets[index]
+
+    def expert_batch(self, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        pick = self.expert[rng.integers(len(self.expert), size=min(size, len(self.expert)))] if len(
+            self.expert) else self.expert
+        return {"expert_obs": self.data.obs[pick], "expert_action": self.data.action[pick]}
+
+    def stats(self) -> dict[str, float]:
+        r = self.result
+        return {"graph/vertices": float(self.graph.n_vertices), "graph/resolution": self.graph.resolution,
+                "graph/sweeps": float(r.sweeps if r else 0), "graph/goal_path_edges": float(len(self.expert))}

@@ -1,0 +1,127 @@
+"""Graph values on hand-built forests whose values are known in closed form."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rrt_ray.learner.graph_values import ForestGraph, auto_resolution
+from rrt_ray.types import Transitions
+
+G = 0.9
+
+
+def edges(rows, obs_dim=1):
+    """rows: (state, action, reward, next_state, terminated, truncated) with scalar states."""
+    n = len(rows)
+    col = lambda i, dt: np.array([r[i] for r in rows], dt)
+    return Transitions(obs=col(0, np.float32).reshape(n, obs_dim), action=col(1, np.int64),
+                       reward=col(2, np.float32), next_obs=col(3, np.float32).reshape(n, obs_dim),
+                       terminated=col(4, bool), truncated=col(5, bool), weights_version=np.zeros(n, np.int32),
+                       node=np.arange(1, n + 1), parent=np.zeros(n, np.int64))
+
+
+def value(graph, backup, state):
+    return float(backup.v[graph.vertex_of(np.array([[state]], np.float32))[0]])
+
+
+def test_a_chain_to_a_goal_gets_its_discounted_return_and_pessimistic_leaves():
+    # 0 -> 1 -> 2 -> goal (terminated, reward 0; -1 per step before), plus a dead-end branch 0 -a1-> 5
+    g = ForestGraph(edges([(0, 0, -1, 1, 0, 0), (1, 0, -1, 2, 0, 0), (2, 0, 0, 3, 1, 0), (0, 1, -1, 5, 0, 0)]),
+                    n_actions=2, gamma=G, resolution=0)
+    low = -1 / (1 - G)
+    b = g.backup(fill=low)
+    assert b.converged
+    assert value(g, b, 2) == pytest.approx(0.0)  # terminated edge: no bootstrap
+    assert value(g, b, 1) == pytest.approx(-1.0)
+    assert value(g, b, 0) == pytest.approx(-1 - G)
+    assert value(g, b, 5) == pytest.approx(low)  # an unexpanded leaf keeps the pessimistic fill
+    q0 = b.q[g.vertex_of(np.array([[0.0]], np.float32))[0]]
+    assert q0[1] == pytest.approx(-1 + G * low)  # the branch into the leaf
+    np.testing.assert_allclose(g.edge_targets(b.v), [-1 - G, -1, 0, -1 + G * low])
+
+
+def test_truncation_bootstraps_termination_does_not():
+    g = ForestGraph(edges([(0, 0, 1, 1, 0, 1), (0, 1, 1, 2, 1, 0)]), n_actions=2, gamma=G, resolution=0)
+    fill = np.array([[0.0, 0.0], [5.0, 5.0], [7.0, 7.0]])  # vertex order: sorted states 0, 1, 2
+    b = g.backup(fill=fill)
+    np.testing.assert_allclose(g.edge_targets(b.v), [1 + G * 5.0, 1.0])
+
+
+def test_merged_branches_share_values_across_the_tree():
+    # two branches reach state 4 by different paths; only the second continues from it to the goal
+    rows = [(0, 0, -1, 1, 0, 0), (1, 0, -1, 4, 0, 0),  # branch A reaches 4 (a leaf in the tree)
+            (0, 1, -1, 2, 0, 0), (2, 0, -1, 4, 0, 0), (4, 1, 0, 9, 1, 0)]  # branch B reaches 4 and goes on
+    g = ForestGraph(edges(rows), n_actions=2, gamma=G, resolution=0)
+    b = g.backup(fill=-1 / (1 - G))
+    assert g.n_vertices == 5  # 0, 1, 2, 4, 9
+    # branch A's end state is branch B's state 4: the goal value crosses over (a tree return would not)
+    assert value(g, b, 1) == pytest.approx(-1 + G * 0.0)
+    assert value(g, b, 0) == pytest.approx(-1 + G * (-1))
+
+
+def test_cycles_converge_to_the_exit_value():
+    # 0 <-> 1 loop with -1 per step, exit from 1 to a goal worth +10 (terminated)
+    rows = [(0, 0, -1, 1, 0, 0), (1, 0, -1, 0, 0, 0), (1, 1, 10, 2, 1, 0), (0, 1, -1, 0, 0, 0)]
+    g = ForestGraph(edges(rows), n_actions=2, gamma=G, resolution=0)
+    b = g.backup(fill=-1 / (1 - G))
+    assert b.converged
+    assert value(g, b, 1) == pytest.approx(10.0)
+    assert value(g, b, 0) == pytest.approx(-1 + G * 10.0)
+
+
+def test_a_loop_with_no_exit_settles_at_its_own_return():
+    g = ForestGraph(edges([(0, 0, -1, 0, 0, 0), (0, 1, -1, 0, 0, 0)]), n_actions=2, gamma=G, resolution=0)
+    b = g.backup(fill=-1 / (1 - G), tol=1e-9)
+    assert value(g, b, 0) == pytest.approx(-1 / (1 - G), rel=1e-6)
+
+
+def test_grid_merging_joins_states_within_a_cell_and_averages_their_edges():
+    rows = [(0.01, 0, 1.0, 0.51, 1, 0), (0.02, 0, 3.0, 0.52, 1, 0), (0.03, 1, 0.0, 0.53, 1, 0)]
+    g = ForestGraph(edges(rows), n_actions=2, gamma=G, resolution=0.1, low=np.zeros(1), span=np.ones(1))
+    assert g.n_vertices == 2  # [0, 0.1) and [0.5, 0.6)
+    b = g.backup(fill=0.0)
+    u = g.vertex_of(np.array([[0.015]], np.float32))[0]
+    np.testing.assert_allclose(b.q[u], [2.0, 0.0])  # the two action-0 edges averaged
+    assert g.vertex_of(np.array([[0.95]], np.float32))[0] == -1  # no vertex there
+
+
+def test_auto_resolution_is_exact_for_grids_and_half_a_step_for_continuous_moves():
+    grid = np.array([[0, 0], [0, 1], [1, 1]], np.float64)
+    assert auto_resolution(grid[:-1], grid[1:], np.zeros(2), np.ones(2)) == 0.0
+    x = np.linspace(0, 1, 51)[:, None]
+    assert auto_resolution(x[:-1], x[1:], np.zeros(1), np.ones(1)) == pytest.approx(0.01)
+
+
+def test_goal_edges_are_the_greedy_edges_of_vertices_whose_chain_terminates():
+    rows = [(0, 0, -1, 1, 0, 0), (1, 0, 0, 2, 1, 0), (0, 1, -1, 3, 0, 0), (3, 0, -1, 4, 0, 0)]
+    g = ForestGraph(edges(rows), n_actions=2, gamma=G, resolution=0)
+    b = g.backup(fill=-1 / (1 - G))
+    assert g.goal_edges(b.q, max_len=10).tolist() == [0, 1]  # 0 -> 1 -> goal; 3 -> 4 never terminates
+    assert g.goal_edges(b.q, max_len=0).tolist() == [1]  # only the edge that terminates itself
+
+
+def test_margin_loss_is_zero_once_the_expert_action_leads_by_the_margin():
+    import torch
+
+    from rrt_ray.learner.dqn import margin_loss
+
+    q = torch.tensor([[1.0, 0.0, 0.5], [0.0, 0.3, 0.0]])
+    expert = torch.tensor([0, 1])
+    # row 0: max(1, 0 + .8, .5 + .8) - 1 = 0.3; row 1: max(0 + .8, .3, 0 + .8) - .3 = 0.5
+    assert float(margin_loss(q, expert, 0.8)) == pytest.approx((0.3 + 0.5) / 2)
+    assert float(margin_loss(torch.tensor([[2.0, 0.0]]), torch.tensor([0]), 0.8)) == 0.0
+
+
+def test_the_forest_policy_acts_by_graph_values_where_it_has_the_state_and_by_the_network_elsewhere():
+    from rrt_ray.learner.forest_policy import ForestQ
+
+    g = ForestGraph(edges([(0, 0, -1, 1, 0, 0), (1, 1, 0, 2, 1, 0), (0, 1, -1, 0, 0, 0)]), n_actions=2,
+                    gamma=G, resolution=0)
+    b = g.backup(fill=-1 / (1 - G))
+    net = lambda obs: np.tile([[5.0, -5.0]], (len(obs), 1))
+    policy = ForestQ(g, b.q, net)
+    q = policy(np.array([[0.0], [1.0], [7.0]], np.float32))
+    assert q.argmax(axis=1).tolist() == [0, 1, 0]  # 0 -> 1 -> goal from the graph; 7 is unknown: the network
+    np.testing.assert_allclose(q[2], [5.0, -5.0])
+    assert (policy.hits, policy.queries) == (2, 3)
