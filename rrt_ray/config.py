@@ -72,6 +72,13 @@ class NetworkConfig(_Section):
     input_norm: Literal["none", "obs_bounds"] = "none"
     """obs_bounds: scale each observation dimension the env's observation space bounds onto [-1, 1] inside the
     network (unbounded dimensions pass unscaled); none = raw observations (the paper)"""
+    input_features: Literal["none", "fourier"] = "none"
+    """fourier: fixed random Fourier features [sin(Bx), cos(Bx)] of the (scaled) input before the MLP, for
+    low-dimensional states with sharp structure (walls, doorways); our arms only (not the RLlib arms)"""
+    fourier_features: int = Field(default=256, ge=1)
+    """rows of B for input_features fourier (the MLP then sees twice as many inputs)"""
+    fourier_scale: float = Field(default=10.0, gt=0)
+    """standard deviation of B's entries: higher resolves finer structure (and generalises less)"""
 
     @model_validator(mode="after")
     def _positive(self):
@@ -370,6 +377,10 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.target != "td" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns are computed on fixed pools; "
                           f"run.mode='online' (a growing buffer) allows only 'td'")
+    rllib = [a for a in cfg.run.arms if a.startswith("rllib")]
+    if cfg.network.input_features != "none" and rllib:
+        raise ConfigError(f"network.input_features={cfg.network.input_features!r}: our arms only; RLlib's MLP has no "
+                          f"such layer (drop {', '.join(rllib)} from run.arms)")
     graph = cfg.learner.target in ("graph", "td_graph_bound")  # their bound may come from the pool's rewards
     if cfg.eval.forest_policy and not graph:
         raise ConfigError(f"eval.forest_policy=True: the forest policy acts by graph values; needs learner.target "
@@ -377,7 +388,7 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.margin_weight > 0 and not graph:
         raise ConfigError(f"learner.margin_weight={cfg.learner.margin_weight}: the goal paths come from graph values; "
                           f"needs learner.target 'graph' or 'td_graph_bound' (got {cfg.learner.target!r})")
-    if cfg.learner.tree_leaf == "lower_bound" and not graph and (
+    if cfg.learner.tree_leaf == "lower_bound" and cfg.learner.target in ("tree_return", "td_tree_bound") and (
             spec.reward_range is None or cfg.env.reward_shaping != "none"):
         raise ConfigError(f"learner.tree_leaf='lower_bound': needs standard rewards and an env that registers a "
                           f"reward_range (got {cfg.env.id}, env.reward_shaping={cfg.env.reward_shaping!r})")

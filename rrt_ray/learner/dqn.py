@@ -77,8 +77,10 @@ class DQNLearner:
         bounds = input_bounds if network_cfg.input_norm == "obs_bounds" else None
         if network_cfg.input_norm == "obs_bounds" and bounds is None:
             raise ValueError("network.input_norm=obs_bounds needs the observation space's bounds")
-        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds)
-        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds)
+        fourier = (network_cfg.fourier_features if network_cfg.input_features == "fourier" else 0,
+                   network_cfg.fourier_scale)
+        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier)
+        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier)
         self.target.load_state_dict(self.q.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=learner_cfg.lr)

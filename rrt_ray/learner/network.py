@@ -27,7 +27,11 @@ class QNetwork(nn.Module):
     first layer, so every consumer (explorers, evaluator, RLlib) sees a plain MLP on raw observations."""
 
     def __init__(self, obs_dim: int, n_actions: int, hidden: list[int], activation: str = "relu",
-                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None):
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None, fourier_features: int = 0,
+                 fourier_scale: float = 10.0):
+        """fourier_features F > 0: the (scaled) input first goes through fixed random Fourier features
+        [sin(Bx), cos(Bx)], B ~ N(0, scale^2) (F, obs_dim), drawn from torch's generator; a smooth MLP on a
+        low-dimensional state cannot draw sharp edges (doorways, walls) otherwise."""
         super().__init__()
         offset, scale = input_affine(*input_bounds, obs_dim) if input_bounds is not None else (
             np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32))
@@ -37,6 +41,10 @@ class QNetwork(nn.Module):
         act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
         layers: list[nn.Module] = []
         width = obs_dim
+        self.fourier = fourier_features > 0
+        if self.fourier:  # persistent: the target network copies it with the weights
+            self.register_buffer("features", torch.randn(fourier_features, obs_dim) * fourier_scale)
+            width = 2 * fourier_features
         for h in hidden:
             layers += [nn.Linear(width, h), act()]
             width = h
@@ -47,11 +55,22 @@ class QNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if self.scaled:
             obs = (obs - self.input_offset) * self.input_scale
+        if self.fourier:
+            h = obs @ self.features.T
+            obs = torch.cat([torch.sin(h), torch.cos(h)], dim=1)
         return self.net(obs)
 
     def get_weights(self) -> Weights:
         """The function on raw observations: W' = W diag(s), b' = b - W' o."""
         weights = {k: v.detach().cpu().numpy().copy() for k, v in self.state_dict().items()}
+        if self.fourier:  # scaling folded into the features' phases instead: B((x - o)s) = (Bs)x - (Bs)o
+            b = weights.pop("features").astype(np.float64)
+            scale = self.input_scale.numpy() if self.scaled else np.ones(b.shape[1], np.float32)
+            offset = self.input_offset.numpy() if self.scaled else np.zeros(b.shape[1], np.float32)
+            b_raw = b * scale[None, :]
+            weights["features.weight"] = b_raw.astype(np.float32)
+            weights["features.bias"] = (-b_raw @ offset).astype(np.float32)
+            return weights
         if self.scaled:
             w, b = weights["net.0.weight"], weights["net.0.bias"]
             w_raw = (w.astype(np.float64) * self.input_scale.numpy()[None, :])
@@ -62,7 +81,12 @@ class QNetwork(nn.Module):
     def set_weights(self, weights: Weights) -> None:
         """Inverse of `get_weights`."""
         weights = {k: np.array(v) for k, v in weights.items()}
-        if self.scaled:
+        if self.fourier:
+            b_raw = weights.pop("features.weight").astype(np.float64)
+            weights.pop("features.bias")
+            scale = self.input_scale.numpy() if self.scaled else np.ones(b_raw.shape[1], np.float32)
+            weights["features"] = (b_raw / scale[None, :]).astype(np.float32)
+        elif self.scaled:
             w_raw, b_raw = weights["net.0.weight"], weights["net.0.bias"]
             weights["net.0.bias"] = (b_raw + w_raw.astype(np.float64) @ self.input_offset.numpy()).astype(b_raw.dtype)
             weights["net.0.weight"] = (w_raw.astype(np.float64) / self.input_scale.numpy()[None, :]).astype(w_raw.dtype)
@@ -73,7 +97,11 @@ class NumpyQ:
     """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays)."""
 
     def __init__(self, weights: Weights, activation: str = "relu"):
-        linear = sorted({k.rsplit(".", 1)[0] for k in weights}, key=lambda k: int(k.split(".")[1]))
+        linear = sorted({k.rsplit(".", 1)[0] for k in weights if k.startswith("net.")}, key=lambda k: int(k.split(".")[1]))
+        self.features = None
+        if "features.weight" in weights:
+            self.features = (np.ascontiguousarray(weights["features.weight"].T, np.float32),
+                             np.asarray(weights["features.bias"], np.float32))
         # store transposed, contiguous float32: obs @ W.T is the hot operation
         self.layers = [
             (np.ascontiguousarray(weights[f"{name}.weight"].T, np.float32), np.asarray(weights[f"{name}.bias"], np.float32))
@@ -84,6 +112,9 @@ class NumpyQ:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, np.float32)
+        if self.features is not None:
+            h = x @ self.features[0] + self.features[1]
+            x = np.concatenate([np.sin(h), np.cos(h)], axis=1)
         last = len(self.layers) - 1
         for i, (w, b) in enumerate(self.layers):
             x = x @ w

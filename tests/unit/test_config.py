@@ -60,7 +60,7 @@ def test_yaml_file_errors(tmp_path):
     ({"guide": {"pool_size": 0}}, "guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state'"),
     ({"learner": {"target": "td_tree_bound"}, "run": {"mode": "online"}},
      "learner.target='td_tree_bound': tree returns are computed on fixed pools"),
-    ({"learner": {"tree_leaf": "lower_bound"}, "env": {"reward_shaping": "public_code"}},
+    ({"learner": {"tree_leaf": "lower_bound", "target": "td_tree_bound"}, "env": {"reward_shaping": "public_code"}},
      "learner.tree_leaf='lower_bound': needs standard rewards"),
 ])
 def test_learning_option_cross_checks(data, message):

@@ -234,3 +234,22 @@ def test_rllib_arm_records_the_options_it_cannot_replicate():
     assert not_replicated(Config()) == []
     cfg = Config(network={"input_norm": "obs_bounds"}, learner={"clip_targets": True})
     assert not_replicated(cfg) == ["learner.clip_targets=True", "network.input_norm='obs_bounds'"]
+
+
+def test_fourier_features_fold_the_input_scaling_and_numpy_matches_torch():
+    import torch
+
+    from rrt_ray.learner.network import NumpyQ, QNetwork
+
+    torch.manual_seed(0)
+    low, high = np.array([-1.2, -0.07]), np.array([0.6, 0.07])
+    net = QNetwork(2, 3, [16], "relu", (low, high), fourier_features=8, fourier_scale=5.0)
+    obs = np.random.default_rng(0).uniform(low, high, size=(32, 2)).astype(np.float32)
+    with torch.no_grad():
+        want = net(torch.as_tensor(obs)).numpy()
+    weights = net.get_weights()
+    np.testing.assert_allclose(NumpyQ(weights)(obs), want, rtol=1e-4, atol=1e-4)
+    other = QNetwork(2, 3, [16], "relu", (low, high), fourier_features=8, fourier_scale=5.0)
+    other.set_weights(weights)
+    with torch.no_grad():
+        np.testing.assert_allclose(other(torch.as_tensor(obs)).numpy(), want, rtol=1e-4, atol=1e-4)
