@@ -13,19 +13,26 @@ from __future__ import annotations
 import numpy as np
 
 from rrt_ray.config import EnvConfig
-from rrt_ray.envs import make_env
+from rrt_ray.envs import get_spec, make_env
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
 
 
 def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
     """Run one greedy episode per seed, all in lockstep so the Q forward is batched."""
+    returns, steps, _ = greedy_episodes(env, q, seeds)
+    return returns, steps
+
+
+def greedy_episodes(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int, np.ndarray]:
+    """`greedy_returns`, and for each episode whether it ended by termination (before the time limit)."""
     n = len(seeds)
     starts = [env.reset(s) for s in seeds]
     states = [s for s, _ in starts]
     obs = np.stack([o for _, o in starts])
     elapsed = np.zeros(n, np.int64)
     returns = np.zeros(n, np.float64)
+    terminated = np.zeros(n, bool)
     live = list(range(n))
     steps = 0
     while live:
@@ -36,11 +43,12 @@ def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
             states[i], obs[i] = res.state, res.obs
             elapsed[i] += 1
             returns[i] += res.reward
+            terminated[i] = res.terminated
             steps += 1
             if not (res.terminated or res.truncated):
                 still.append(i)
         live = still
-    return returns, steps
+    return returns, steps, terminated
 
 
 class Evaluator:
@@ -53,14 +61,19 @@ class Evaluator:
         self.val_seeds = [eval_cfg.validation_seed_base + i for i in range(eval_cfg.validation_episodes)]
         self.paper_seed = eval_cfg.paper_style_seed
         self.activation = activation
+        # success: the episode terminated where termination is the goal (MountainCar, MiniGrid), else it
+        # lasted to the time limit (CartPole)
+        self.goal_on_termination = get_spec(env_cfg.id).goal_on_termination
         self.env_steps = 0  # evaluation steps: reported, never counted as training samples
 
     def __call__(self, weights: Weights) -> dict[str, float]:
         q = NumpyQ(weights, self.activation)
         with blas_pinned():  # numpy's BLAS at one thread; a learner in this process keeps torch's threads
-            both, steps = greedy_returns(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
+            both, steps, ended = greedy_episodes(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
             paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])
         returns, val = both[:len(self.seeds)], both[len(self.seeds):]
+        success = ended if self.goal_on_termination else ~ended
+        test_ok, val_ok = success[:len(self.seeds)], success[len(self.seeds):]
         self.env_steps += steps + paper_steps
         out = {
             "eval/return_mean": float(returns.mean()),
@@ -68,9 +81,10 @@ class Evaluator:
             "eval/return_min": float(returns.min()),
             "eval/return_max": float(returns.max()),
             "eval/episodes": float(len(returns)),
+            "eval/success_rate": float(test_ok.mean()),
             "eval/paper_style_return": float(paper[0]),
         }
         if len(val):
             out.update({"eval/val_return_mean": float(val.mean()), "eval/val_return_std": float(val.std()),
-                        "eval/val_episodes": float(len(val))})
+                        "eval/val_episodes": float(len(val)), "eval/val_success_rate": float(val_ok.mean())})
         return out

@@ -13,7 +13,7 @@ CSV_COLUMNS = [
     "arm", "phase", "updates", "env_steps", "wall_s",
     "eval/return_mean", "eval/return_std", "eval/return_min", "eval/return_max", "eval/episodes",
     "eval/paper_style_return", "eval/val_return_mean", "eval/val_return_std", "eval/val_episodes",
-    "learner/td_loss", "learner/q_mean",
+    "learner/td_loss", "learner/q_mean", "eval/success_rate", "eval/val_success_rate",
 ]
 VAL_KEY = "eval/val_return_mean"
 """the validation mean: snapshots are picked on it, never on the test mean they report"""
@@ -122,9 +122,15 @@ def selection_figures(rows: list[dict], threshold: float | None) -> dict:
         "selected_eval_std": None if sel is None else float(sel["eval/return_std"]),
         "selected_val_mean": None if sel is None else _val(sel),
         "selected_updates": None if sel is None else int(sel["updates"]),
+        "selected_success_rate": None if sel is None else _float(sel.get("eval/success_rate")),
         "updates_to_solve": None if solved is None else int(solved["updates"]),
         "solve_test_mean": None if solved is None else float(solved["eval/return_mean"]),
     }
+
+
+def _float(v) -> float | None:
+    """A CSV cell as a float; None where it is missing or empty (rows written before the column existed)."""
+    return None if v is None or v == "" or (isinstance(v, float) and math.isnan(v)) else float(v)
 
 
 def _fmt(x, spec: str = ".1f") -> str:
