@@ -16,6 +16,7 @@ import gymnasium as gym
 
 from rrt_ray.envs.protocol import (Acrobot, CartPole, GymnasiumRestorable, MountainCar, RestorableWrapper,
                                    check_adapter_class, gymnasium_spec, overrides)
+from rrt_ray.envs.sparse import KeyDoor, PointMaze
 from rrt_ray.errors import ConfigError
 
 IMPORTABLE = "it must be importable in every process: installed, or on PYTHONPATH / the Ray job's working_dir"
@@ -47,10 +48,30 @@ def register(spec: EnvSpec) -> None:
 register(EnvSpec("CartPole-v1", CartPole, 4, 475.0, False, deterministic=True, reward_range=(1.0, 1.0)))
 register(EnvSpec("Acrobot-v1", Acrobot, 4, -100.0, True, deterministic=True, reward_range=(-1.0, 0.0)))
 register(EnvSpec("MountainCar-v0", MountainCar, 2, -110.0, True, deterministic=True, reward_range=(-1.0, -1.0)))
+# sparse tasks of our own (rrt_ray/envs/sparse.py). PointMaze: the optimum over its start box is -52..-68 (BFS; mean
+# -60.7 on the 40 test seeds), so a mean of -80 needs about 9 in 10 episodes at the goal; KeyDoor: return = success
+register(EnvSpec("SparsePointMaze-v0", PointMaze, 2, -80.0, True, deterministic=True, reward_range=(-1.0, -1.0)))
+register(EnvSpec("SparseKeyDoor-v0", KeyDoor, 3, 0.9, True, deterministic=True, reward_range=(0.0, 1.0)))
+
+LAZY = {name: "rrt_ray.envs.minigrid" for name in (
+    "MiniGrid-DoorKey-5x5-v0", "MiniGrid-DoorKey-6x6-v0", "MiniGrid-DoorKey-8x8-v0", "MiniGrid-DoorKey-16x16-v0",
+    "MiniGrid-FourRooms-v0")}
+"""ids whose adapter needs an optional package: its module registers them when one is first asked for"""
 
 
 def registered_ids() -> list[str]:
-    return sorted(_REGISTRY)
+    return sorted(set(_REGISTRY) | set(LAZY))
+
+
+def _register_lazy(name: str, env_id: str) -> None:
+    """Import the adapter module of an optional env (MiniGrid): it registers its ids."""
+    try:
+        importlib.import_module(LAZY[name])
+    except ModuleNotFoundError as err:
+        if err.name != "minigrid":
+            raise
+        raise ConfigError(f"env.id={env_id!r}: needs the optional package minigrid: "
+                          f"pip install -e \".[minigrid]\"") from None
 
 
 def split_env_id(env_id: str) -> tuple[str | None, str]:
@@ -84,6 +105,8 @@ def get_spec(env_id: str) -> EnvSpec:
     or either as `module:EnvId`), checked; a one-line ConfigError naming what is missing otherwise."""
     module, _ = split_env_id(env_id)
     name = import_env_module(env_id)
+    if name not in _REGISTRY and name in LAZY:
+        _register_lazy(name, env_id)
     spec = _REGISTRY.get(name)
     if spec is not None:
         if _CHECKED.get(env_id) is not spec:
