@@ -1,0 +1,163 @@
+"""The MiniGrid adapter (rrt_ray/envs/minigrid.py): its compact state restores a node exactly (checked against
+straight gym.make rollouts), the batched step equals MiniGrid's, bounds, registration only on demand, and the
+one-line error without the optional package."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from rrt_ray.config import Config, ConfigError, build_config
+from rrt_ray.envs import get_spec, make_env, registry
+
+IDS = ["MiniGrid-DoorKey-5x5-v0", "MiniGrid-DoorKey-8x8-v0", "MiniGrid-FourRooms-v0"]
+
+
+@pytest.fixture
+def mg():
+    return pytest.importorskip("minigrid")
+
+
+def test_importing_rrt_ray_does_not_import_minigrid():
+    code = ("import sys, rrt_ray, rrt_ray.envs, rrt_ray.config; rrt_ray.config.build_config({}); "
+            "assert 'minigrid' not in sys.modules, 'imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_missing_package_is_one_config_error_line(monkeypatch):
+    name = "MiniGrid-DoorKey-5x5-v0"
+    monkeypatch.setitem(sys.modules, "minigrid", None)  # `import minigrid` now fails as if not installed
+    monkeypatch.delitem(sys.modules, "rrt_ray.envs.minigrid", raising=False)
+    monkeypatch.delitem(registry._REGISTRY, name, raising=False)
+    monkeypatch.delitem(registry._CHECKED, name, raising=False)
+    with pytest.raises(ConfigError) as err:
+        build_config({"env": {"id": name}})
+    assert str(err.value) == (f"env.id={name!r}: needs the optional package minigrid: pip install -e \".[minigrid]\"")
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_registered_on_demand(mg, env_id):
+    spec = get_spec(env_id)
+    assert spec.deterministic and spec.goal_on_termination and spec.reward_range == (0.0, 1.0)
+    env = make_env(Config(env={"id": env_id}).env)
+    assert env.state_dim == spec.state_dim == (4 if "FourRooms" in env_id else 8)
+    assert env.max_episode_steps == {"MiniGrid-DoorKey-5x5-v0": 250, "MiniGrid-DoorKey-8x8-v0": 640,
+                                     "MiniGrid-FourRooms-v0": 100}[env_id]
+    assert env.obs_dim == {"MiniGrid-DoorKey-5x5-v0": 68, "MiniGrid-DoorKey-8x8-v0": 257,
+                           "MiniGrid-FourRooms-v0": 871}[env_id] == env.env.observation_space.shape[0]
+    assert env.batched and env.n_actions == 7
+
+
+def _rollouts(env_id, env, seeds, rng):
+    """Two episodes at a time, step by step in turn through one adapter (its grid switches seed each step),
+    each step restored from the stored state, against straight gym.make rollouts. Returns the states seen."""
+    seen = []
+    for pair in zip(seeds[::2], seeds[1::2]):
+        refs = [gym.make(env_id) for _ in pair]
+        for ref, seed in zip(refs, pair):
+            ref.reset(seed=seed)
+        live = [[ref, *env.reset(seed), 0] for ref, seed in zip(refs, pair)]
+        while live:
+            for ep in list(live):
+                ref, state, _, elapsed = ep
+                a = int(rng.choice(7, p=[0.2, 0.2, 0.3, 0.1, 0.05, 0.1, 0.05]))
+                _, r, term, trunc, _ = ref.step(a)
+                res = env.step_from(state.copy(), elapsed, a)
+                u = ref.unwrapped
+                assert (r, term, trunc and not term) == (res.reward, res.terminated, res.truncated)
+                assert (*map(int, u.agent_pos), u.agent_dir) == tuple(int(v) for v in res.state[1:4])
+                if env.keyed:
+                    assert (u.carrying is not None) == bool(res.state[4])
+                    np.testing.assert_array_equal(u.grid.encode(), env.env.grid.encode())  # key and door too
+                np.testing.assert_array_equal(env.observe(res.state), res.obs)
+                assert np.all(res.state >= env.state_low) and np.all(res.state <= env.state_high)
+                seen.append((res.state, elapsed + 1))
+                ep[1], ep[3] = res.state, elapsed + 1
+                if term or trunc:
+                    live.remove(ep)
+    return seen
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_restored_states_step_like_gymnasium(mg, env_id):
+    env = make_env(Config(env={"id": env_id}).env)
+    rng = np.random.default_rng(0)
+    seen = _rollouts(env_id, env, [0, 1, 2, 3] if "5x5" in env_id else [0, 1], rng)
+    states = np.array([s for s, _ in seen])
+    if "5x5" in env_id:  # the rollouts did pick the key up and open the door: those paths were compared too
+        assert states[:, 4].max() == 1.0 and states[:, 7].min() == 0.0
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_step_many_equals_step_from_row_by_row(mg, env_id):
+    env = make_env(Config(env={"id": env_id}).env)
+    rng = np.random.default_rng(1)
+    seen = _rollouts(env_id, env, [5, 6], rng)
+    states = np.array([s for s, _ in seen])
+    elapsed = np.array([e for _, e in seen]) - 1
+    for _ in range(2):
+        actions = rng.integers(7, size=len(states))
+        batch = env.step_many(states, elapsed, actions)
+        for i in range(0, len(states), 3):
+            one = env.step_from(states[i], int(elapsed[i]), int(actions[i]))
+            np.testing.assert_array_equal(batch.state[i], one.state)
+            np.testing.assert_array_equal(batch.obs[i], one.obs)
+            assert (batch.reward[i], batch.terminated[i], batch.truncated[i]) == (one.reward, one.terminated,
+                                                                                   one.truncated)
+
+
+def test_observation_is_the_state_fully_observed(mg):
+    env = make_env(Config(env={"id": "MiniGrid-DoorKey-5x5-v0"}).env)
+    state, obs = env.reset(0)
+    planes, tail = obs[:63].reshape(7, 3, 3), obs[63:]
+    lay = env.layout(0)
+    np.testing.assert_array_equal(planes[0], lay.wall[1:-1, 1:-1])
+    assert planes[1, lay.goal[0] - 1, lay.goal[1] - 1] == 1.0 and planes[1].sum() == 1.0
+    assert planes[2, lay.door[0] - 1, lay.door[1] - 1] == 1.0  # locked
+    assert planes[5, int(state[5]) - 1, int(state[6]) - 1] == 1.0  # key on the floor
+    assert planes[6, int(state[1]) - 1, int(state[2]) - 1] == 1.0 and planes[6].sum() == 1.0  # agent
+    assert tail[int(state[3])] == 1.0 and tail[:4].sum() == 1.0 and tail[4] == 0.0
+
+
+def test_random_targets_use_the_roots_layouts(mg):
+    env = make_env(Config(env={"id": "MiniGrid-DoorKey-8x8-v0"}).env)
+    for seed in (11, 22, 33):
+        env.reset(seed)
+    s = env.sample_states(300, np.random.default_rng(0))
+    assert set(s[:, 0].tolist()) == {11.0, 22.0, 33.0}
+    assert np.all(s >= env.state_low) and np.all(s <= env.state_high)
+    assert env.observe_many(s).shape == (300, 257)
+
+
+def test_test_starts_and_training_layouts(mg):
+    """Layouts (grid.encode) over training seeds against the first test seeds (eval.seed_base + i)."""
+    def layouts(env_id, seeds):
+        env = make_env(Config(env={"id": env_id}).env)
+        return [env.layout(s).enc.tobytes() for s in seeds]
+
+    train, test = range(0, 300), range(1_000_000, 1_000_020)
+    assert len(set(layouts("MiniGrid-DoorKey-5x5-v0", train))) == 6  # every test layout is a training one
+    four_train = set(layouts("MiniGrid-FourRooms-v0", train))
+    assert not four_train & set(layouts("MiniGrid-FourRooms-v0", test))  # a new layout for every seed
+
+
+def test_shortest_path_by_bfs(mg):
+    env = make_env(Config(env={"id": "MiniGrid-DoorKey-5x5-v0"}).env)
+    state, _ = env.reset(1_000_000)
+    k = env.shortest_steps(state)
+    assert 7 <= k <= 14 and env.shortest_steps(state, limit=k - 1) is None
+
+
+def test_tiny_rrt_run(mg, tmp_path):
+    from rrt_ray.arms.run import run
+
+    cfg = build_config({}, {"run.arms": ["rrt"], "run.out_dir": str(tmp_path), "env.id": "MiniGrid-DoorKey-5x5-v0",
+                            "guide.pool_size": 0, "tree.metric": "euclidean_state", "tree.expand": "all",
+                            "tree.n_samples": 300, "network.hidden": [32], "learner.updates": 40,
+                            "learner.eval_every": 20, "learner.batch_size": 32, "eval.episodes": 3,
+                            "eval.validation_episodes": 3})
+    _, summary = run(cfg, tmp_path / "run")
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps"] == 300 and 0.0 <= arm["selected_success_rate"] <= 1.0
