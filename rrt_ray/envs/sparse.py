@@ -35,18 +35,22 @@ def _in_gap(v: np.ndarray) -> np.ndarray:
 
 def point_step(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(B, 2) positions and B actions -> next positions, terminated. A move that crosses a wall outside a
-    doorway stays put; the square's edges clip."""
+    doorway, or leaves the unit square, stays put."""
     x, y = states[:, 0], states[:, 1]
     d = POINT_MOVES[actions]
-    nx = np.clip(x + d[:, 0], 0.0, 1.0)
-    ny = np.clip(y + d[:, 1], 0.0, 1.0)
+    # rounded to 1e-6: a move and its reverse return to the very same float, so a start's positions form one
+    # lattice (float error would make every path's end a new state); the square's edges block like walls
+    # (clipping would start a second lattice at the edge)
+    nx, ny = np.round(x + d[:, 0], 6), np.round(y + d[:, 1], 6)
     blocked = (((x < WALL) != (nx < WALL)) & ~_in_gap(y)) | (((y < WALL) != (ny < WALL)) & ~_in_gap(x))
+    blocked |= (nx < 0.0) | (nx > 1.0) | (ny < 0.0) | (ny > 1.0)
     nx, ny = np.where(blocked, x, nx), np.where(blocked, y, ny)
     return np.stack((nx, ny), axis=1), (nx >= GOAL) & (ny >= GOAL)
 
 
 class PointMazeEnv(gym.Env):
-    """Hidden state and observation: (x, y). Starts uniform in [0.05, 0.25]^2 (the bottom-left room)."""
+    """Hidden state and observation: (x, y), on a 1e-6 grid. Starts uniform in [0.05, 0.25]^2 (the bottom-left
+    room)."""
 
     def __init__(self):
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
@@ -55,7 +59,7 @@ class PointMazeEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        self.state = self.np_random.uniform(0.05, 0.25, size=2)
+        self.state = np.round(self.np_random.uniform(0.05, 0.25, size=2), 6)
         return self.state.astype(np.float32), {}
 
     def step(self, action):

@@ -74,7 +74,9 @@ def test_point_maze_walls_pass_only_through_doorways():
     assert env.step_from(np.array([0.49, 0.10]), 0, right).state.tolist() == [0.49, 0.10]  # wall
     assert env.step_from(np.array([0.49, 0.25]), 0, right).state[0] == pytest.approx(0.515)  # doorway
     assert env.step_from(np.array([0.49, 0.281]), 0, right).state[0] == 0.49  # just past the doorway's edge
-    assert env.step_from(np.array([0.99, 0.50]), 0, right).state[0] == 1.0  # the edge clips
+    assert env.step_from(np.array([0.99, 0.50]), 0, right).state[0] == 0.99  # the edge blocks
+    there = env.step_from(env.step_from(np.array([0.3, 0.3]), 0, right).state, 1, 3).state
+    assert there.tolist() == [0.3, 0.3]  # and back: the very same float (positions on a 1e-6 lattice)
     end = env.step_from(np.array([0.89, 0.95]), 0, right)
     assert end.terminated and end.reward == -1.0
 
