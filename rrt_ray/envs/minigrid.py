@@ -93,8 +93,9 @@ class MiniGridRestorable(GymnasiumRestorable):
         self.env.observation_space = gym.spaces.Box(0.0, 1.0, shape=(self.obs_dim,), dtype=np.float32)
         self._layouts: dict[int, Layout] = {}
         self._loaded: int | None = None  # the seed whose grid env.grid holds
+        self._roots: dict[int, None] = {}  # seeds reset to, in order (the forest's roots): targets' layouts
         self._check_shapes()
-        self.roots: list[int] = []  # seeds reset to (the forest's roots): random targets draw their layout here
+        self._roots.clear()  # the shape check's reset(0) is no root
 
     # -- layouts -------------------------------------------------------------------------------------------------
     def layout(self, seed: int) -> Layout:
@@ -151,8 +152,7 @@ class MiniGridRestorable(GymnasiumRestorable):
     # -- protocol ------------------------------------------------------------------------------------------------
     def reset(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
         state = self.layout(int(seed)).start.copy()
-        if hasattr(self, "roots"):
-            self.roots.append(int(seed))
+        self._roots[int(seed)] = None
         return state, self.observe(state)
 
     def step_from(self, state: np.ndarray, elapsed_steps: int, action: int) -> StepResult:
@@ -164,8 +164,9 @@ class MiniGridRestorable(GymnasiumRestorable):
 
     def sample_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         s = rng.uniform(self.state_low, self.state_high, size=(n, self.state_dim))
-        if self.roots:
-            s[:, 0] = np.asarray(self.roots, np.float64)[rng.integers(len(self.roots), size=n)]
+        if self._roots:
+            roots = np.fromiter(self._roots, np.float64, len(self._roots))
+            s[:, 0] = roots[rng.integers(len(roots), size=n)]
         else:
             s[:, 0] = np.floor(s[:, 0])
         return s

@@ -48,8 +48,9 @@ def register(spec: EnvSpec) -> None:
 register(EnvSpec("CartPole-v1", CartPole, 4, 475.0, False, deterministic=True, reward_range=(1.0, 1.0)))
 register(EnvSpec("Acrobot-v1", Acrobot, 4, -100.0, True, deterministic=True, reward_range=(-1.0, 0.0)))
 register(EnvSpec("MountainCar-v0", MountainCar, 2, -110.0, True, deterministic=True, reward_range=(-1.0, -1.0)))
-# sparse tasks of our own (rrt_ray/envs/sparse.py). PointMaze: the optimum over its start box is -52..-68 (BFS; -54..-67,
-# mean -60.7, on the 40 test seeds), so a mean of -80 needs about 9 in 10 episodes at the goal; KeyDoor: return = success
+# sparse tasks of our own (rrt_ray/envs/sparse.py). PointMaze: the optimum over its start box is -52..-68 (BFS;
+# -54..-67, mean -60.7, on 40 test seeds), so a mean of -80 needs about 9 in 10 episodes at the goal.
+# KeyDoor: the return is the success rate
 register(EnvSpec("SparsePointMaze-v0", PointMaze, 2, -80.0, True, deterministic=True, reward_range=(-1.0, -1.0)))
 register(EnvSpec("SparseKeyDoor-v0", KeyDoor, 3, 0.9, True, deterministic=True, reward_range=(0.0, 1.0)))
 
