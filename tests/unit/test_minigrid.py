@@ -161,3 +161,24 @@ def test_tiny_rrt_run(mg, tmp_path):
     _, summary = run(cfg, tmp_path / "run")
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 300 and 0.0 <= arm["selected_success_rate"] <= 1.0
+
+
+def test_adapter_env_plays_minigrid_fully_observed(mg):
+    from gymnasium.utils.env_checker import check_env
+
+    from rrt_ray.envs.gym_env import AdapterEnv
+
+    env = AdapterEnv("MiniGrid-DoorKey-5x5-v0")
+    check_env(env, skip_render_check=True)
+    ref = gym.make("MiniGrid-DoorKey-5x5-v0")
+    obs, _ = env.reset(seed=3)
+    ref.reset(seed=3)
+    assert obs.shape == (68,) and env.observation_space.contains(obs)
+    rng = np.random.default_rng(0)
+    done = False
+    while not done:
+        a = int(rng.integers(7))
+        obs, r, term, trunc, _ = env.step(a)
+        _, ref_r, ref_term, ref_trunc, _ = ref.step(a)
+        assert (r, term, trunc) == (ref_r, ref_term, ref_trunc and not ref_term)
+        done = term or trunc

@@ -124,3 +124,26 @@ def test_tiny_rrt_run(env_id, tmp_path):
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 300
     assert 0.0 <= arm["selected_success_rate"] <= 1.0
+
+
+@pytest.mark.parametrize("env_id", IDS + ["CartPole-v1"])
+def test_adapter_env_is_a_gymnasium_env_with_the_adapters_observation(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    from rrt_ray.envs.gym_env import AdapterEnv
+
+    env = AdapterEnv(env_id)
+    check_env(env, skip_render_check=True)
+    ref = gym.make(env_id)
+    obs, _ = env.reset(seed=7)
+    ref_obs, _ = ref.reset(seed=7)
+    np.testing.assert_array_equal(obs, ref_obs)
+    rng = np.random.default_rng(0)
+    done = False
+    while not done:
+        a = int(rng.integers(env.action_space.n))
+        obs, r, term, trunc, _ = env.step(a)
+        ref_obs, ref_r, ref_term, ref_trunc, _ = ref.step(a)
+        np.testing.assert_array_equal(obs, ref_obs)
+        assert (r, term, trunc) == (ref_r, ref_term, ref_trunc)
+        done = term or trunc
