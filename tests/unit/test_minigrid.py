@@ -182,3 +182,10 @@ def test_adapter_env_plays_minigrid_fully_observed(mg):
         _, ref_r, ref_term, ref_trunc, _ = ref.step(a)
         assert (r, term, trunc) == (ref_r, ref_term, ref_trunc and not ref_term)
         done = term or trunc
+
+
+@pytest.mark.parametrize("env_id", ["MiniGrid-DoorKey-5x5-v0", "MiniGrid-FourRooms-v0"])
+def test_lockstep_forest_equals_one_at_a_time(mg, env_id):
+    from tests.unit.test_sparse_envs import lockstep_equals_one_at_a_time
+
+    lockstep_equals_one_at_a_time(env_id)

@@ -147,3 +147,28 @@ def test_adapter_env_is_a_gymnasium_env_with_the_adapters_observation(env_id):
         np.testing.assert_array_equal(obs, ref_obs)
         assert (r, term, trunc) == (ref_r, ref_term, ref_trunc)
         done = term or trunc
+
+
+def lockstep_equals_one_at_a_time(env_id: str, n: int = 600) -> None:
+    """rollout_batch > 1 through step_many grows the same forest as stepping each rollout with step_from."""
+    from rrt_ray.explorer import Explorer
+    from tests.conftest import random_weights
+
+    cfg = Config(env={"id": env_id}, tree={"n_samples": n, "rollout_batch": 8, "expand": "all"})
+    env = make_env(cfg.env)
+    w = random_weights(env.obs_dim, env.n_actions, hidden=(16,))
+    fast = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=5, weights=w)
+    slow = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=5, weights=w)
+    assert fast._batched
+    slow._batched = False
+    for ex in (fast, slow):
+        ex.grow(n)
+    a, b = fast.forest, slow.forest
+    assert a.n_nodes == b.n_nodes
+    for name in ("parent", "action", "terminated", "truncated", "elapsed", "tried", "state", "obs", "reward"):
+        np.testing.assert_array_equal(getattr(a, name)[:a.n_nodes], getattr(b, name)[:a.n_nodes])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_lockstep_forest_equals_one_at_a_time(env_id):
+    lockstep_equals_one_at_a_time(env_id)
