@@ -4,10 +4,11 @@
 # the baselines' env steps, learner.updates, learner.eval_every) are derived by the rule --print-config shows.
 # The tree: classic RRT (euclidean_state, no guide, so every env step is the tree's), every untried action of
 # each expanded node tried (expand: all), K = 5. The learner: offline double DQN on inputs scaled by the
-# observation bounds, with graph-value targets (the forest merged into a graph, value iteration over its
-# edges, max with TD) and a margin loss on the forest's goal paths. Each evaluation also scores the forest
-# policy (the graph's values at the observation's vertex, the network's elsewhere); the validation seeds pick
-# the snapshot, network or forest. Graph values are exact for deterministic envs only (others are refused).
+# observation bounds, with graph-value targets: the forest merged into a graph, value iteration over its
+# edges with untried actions at the lowest return the rewards allow, max with TD (optimality tightening),
+# plus a margin loss on the forest's goal paths. Each evaluation also scores the forest policy (the graph's
+# values at the observation's vertex, the network's elsewhere); the validation seeds pick the snapshot,
+# network or forest. Graph values need a deterministic env (others are refused).
 run:
   name: default
   seed: 0
@@ -27,8 +28,7 @@ learner:
   double_q: true
   clip_targets: true
   target: td_graph_bound
-  tree_leaf: target_q
-  tree_return_every: 50
+  tree_leaf: lower_bound
   margin_weight: 1.0
 guide:
   pool_size: 0

@@ -64,9 +64,8 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     def evaluate(metrics=None) -> None:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
         if forest:  # the same snapshot acting through the forest where it holds the state
-            if graph.result is None:
-                graph.refresh()
-            policy = ForestQ(graph.graph, graph.result.q, NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation))
+            policy = ForestQ(graph.graph, graph.pessimistic().q,
+                             NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation))
             rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, {**(metrics or {}), **graph.stats()},
                                      policy=policy))
 

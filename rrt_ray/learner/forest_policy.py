@@ -2,8 +2,8 @@
 
 obs -> Q values, as the evaluator and explorers expect of a network: at an observation whose merge cell (or
 nearest vertex, within `radius` in normalised L-inf units) the forest holds, the graph values of that vertex;
-elsewhere the network's Q (it generalises where the forest is thin). Untried actions at a vertex carry the
-backup's fill (the network's estimate, or the pessimistic bound).
+elsewhere the network's Q (it generalises where the forest is thin). Built from lower-bound values, so an
+untried action never outranks a path the forest holds.
 """
 
 from __future__ import annotations

@@ -148,6 +148,7 @@ class GraphTargets:
         self.result: Backup | None = None
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)
+        self._pessimistic: Backup | None = None
 
     def fill(self) -> np.ndarray | float:
         return self.learner.target_q(self.graph.vertex_obs) if self.refresh_every else self.low
@@ -162,6 +163,17 @@ class GraphTargets:
         if self.result is None or (self.refresh_every and update % self.refresh_every == 0):
             self.refresh()
         return self.targets[index]
+
+    def pessimistic(self) -> Backup:
+        """Values with lower-bound fill: only what the forest's own paths achieve (the forest policy acts on
+        these; an untried action never looks better than the worst return)."""
+        if not self.refresh_every:
+            if self.result is None:
+                self.refresh()
+            return self.result
+        if self._pessimistic is None:
+            self._pessimistic = self.graph.backup(self.low)
+        return self._pessimistic
 
     def expert_batch(self, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         pick = self.expert[rng.integers(len(self.expert), size=min(size, len(self.expert)))] if len(
