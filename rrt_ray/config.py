@@ -16,7 +16,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from rrt_ray.errors import ConfigError  # re-exported: `from rrt_ray.config import ConfigError` keeps working
 
-Arm = Literal["rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
+Arm = Literal["rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt", "sb3_dqn"]
+SB3Key = Literal["learning_rate", "batch_size", "buffer_size", "learning_starts", "gamma", "target_update_interval",
+                 "train_freq", "gradient_steps", "exploration_fraction", "exploration_initial_eps",
+                 "exploration_final_eps", "tau", "max_grad_norm"]
+"""the DQN(...) settings of the sb3_dqn arm that baselines.sb3_overrides may replace"""
 
 
 class _Section(BaseModel):
@@ -32,7 +36,8 @@ class RunConfig(_Section):
     out_dir: str = "results"
     """folder that receives one sub-folder per run"""
     arms: list[Arm] = Field(default_factory=lambda: ["rrt", "fixed_buffer", "dqn"], min_length=1)
-    """which arms to run: rrt (the tree), fixed_buffer (random-policy pool), dqn (online epsilon-greedy)"""
+    """which arms to run: rrt (the tree), fixed_buffer (random-policy pool), dqn (online epsilon-greedy); peers:
+    rllib_dqn, rllib_rrt (RLlib), sb3_dqn (Stable-Baselines3 with RL Zoo's settings, extra `sb3`)"""
     mode: Literal["paper", "online"] = "paper"
     """rrt arm: `paper` = frozen guide, fixed forest, fresh learner; `online` = the learner guides the forest as it learns"""
     progress: Optional[bool] = None
@@ -176,6 +181,21 @@ class BaselineConfig(_Section):
     epsilon_end: float = Field(default=0.05, ge=0, le=1)
     epsilon_fraction: float = Field(default=0.5, gt=0, le=1)
     """share of the dqn arm's env steps over which epsilon decays linearly"""
+    sb3_overrides: dict[SB3Key, float] = Field(default_factory=dict)
+    """sb3_dqn arm: settings that replace single keys of RL Zoo's tuned ones (e.g. {learning_starts: 100})"""
+    sb3_evaluations: Optional[int] = Field(default=None, ge=1)
+    """sb3_dqn arm: snapshots after step 0, spread evenly over its env steps; None = as many as the dqn arm
+    makes (learner.updates / learner.eval_every, rounded up)"""
+
+    @field_validator("sb3_overrides")
+    @classmethod
+    def _whole_counts(cls, overrides):
+        counts = ("batch_size", "buffer_size", "learning_starts", "target_update_interval", "train_freq",
+                  "gradient_steps")
+        for key, value in overrides.items():
+            if key in counts and value != int(value):
+                raise ValueError(f"baselines.sb3_overrides.{key}={value}: must be a whole number")
+        return overrides
 
 
 class EvalConfig(_Section):

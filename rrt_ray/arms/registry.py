@@ -1,6 +1,6 @@
 """The arm table: an arm's name (and, for `rrt`, run.mode) -> the function that runs it on a Context.
 
-The only module that imports every kind of arm; the RLlib arms and online mode are imported only
+The only module that imports every kind of arm; the RLlib and SB3 arms and online mode are imported only
 when asked for. Nothing an arm module imports depends on this one, so the table closes no cycle.
 """
 
@@ -24,7 +24,14 @@ def run_rllib_rrt(ctx: Context) -> ArmResult:
     return run_arm(ctx)
 
 
-ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt}
+def run_sb3_dqn(ctx: Context) -> ArmResult:
+    from rrt_ray.arms.sb3_baseline import run_arm  # stable_baselines3 only when asked for
+
+    return run_arm(ctx)
+
+
+ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt,
+        "sb3_dqn": run_sb3_dqn}
 
 
 def arm_runner(arm: str, mode: str) -> Callable[[Context], ArmResult] | None:

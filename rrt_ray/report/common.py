@@ -17,7 +17,7 @@ import pandas as pd
 GRID = 40
 """cells per axis of the fixed state-plane grid that coverage is counted on"""
 ARM_COLOURS = {"rrt": "tab:red", "rllib_rrt": "tab:orange", "dqn": "tab:green",
-               "rllib_dqn": "tab:purple", "fixed_buffer": "tab:blue"}
+               "rllib_dqn": "tab:purple", "sb3_dqn": "tab:brown", "fixed_buffer": "tab:blue"}
 DPI = 120
 STYLE = {"font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 9,
          "figure.titlesize": 12}

@@ -22,7 +22,7 @@ from rrt_ray.config import Config, ConfigError
 from rrt_ray.evaluation.results import selection_figures
 from rrt_ray.report.common import GRID, STATE_PLANES, ArmRun, _pct, _show
 
-ARM_ORDER = ["rrt", "rllib_rrt", "dqn", "rllib_dqn", "fixed_buffer"]
+ARM_ORDER = ["rrt", "rllib_rrt", "dqn", "rllib_dqn", "sb3_dqn", "fixed_buffer"]
 LABEL_FIELDS = {"run.seed", "run.name", "run.out_dir", "run.progress", "run.arms"}
 """config fields that label a run rather than change an arm's result: never a table column"""
 

@@ -14,6 +14,7 @@ run once per seed and grid point of the remaining axes.
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 from pathlib import Path
 from typing import Any, Literal, Optional
@@ -22,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from rrt_ray.config import ConfigError, _format_error, build_config, read_yaml, resolve_config
 
-SweepArm = Literal["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
+SweepArm = Literal["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt", "sb3_dqn"]
 TREE_ARMS = {"rrt", "rrt_online", "rllib_rrt"}
 DISTRIBUTIONS = ("choice", "uniform", "loguniform", "randint")
 OWN_AXES = {"run.seed": "seeds", "run.arms": "arms", "run.mode": "arms (rrt_online is the online mode)"}
@@ -133,6 +134,9 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tup
         sweep = SweepConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_error_sweep(err)) from None
+    if "sb3_dqn" in sweep.arms and importlib.util.find_spec("stable_baselines3") is None:
+        raise ConfigError(f"arms={sweep.arms!r}: sb3_dqn needs Stable-Baselines3, an optional extra: "
+                          'pip install -e ".[sb3]"')
     base_path = resolve_base(path, sweep.base)
     base = read_yaml(base_path, "base")
     if base is None:
