@@ -194,7 +194,7 @@ class BaselineConfig(_Section):
                   "gradient_steps")
         for key, value in overrides.items():
             if key in counts and value != int(value):
-                raise ValueError(f"baselines.sb3_overrides.{key}={value}: must be a whole number")
+                raise ValueError(f"baselines.sb3_overrides={dict(overrides)!r}: {key} must be a whole number")
         return overrides
 
 

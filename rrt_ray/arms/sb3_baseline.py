@@ -1,6 +1,6 @@
 """Stable-Baselines3's DQN as its users run it (arm `sb3_dqn`), scored by our evaluator.
 
-    hyperparameters(cfg)   RL Zoo's tuned DQN settings for the env (or the documented default), with overrides
+    hyperparameters(id)    RL Zoo's tuned DQN settings for the env (or the documented default), with overrides
     q_net_weights(model)   SB3's q_net -> our QNetwork `net.{i}` layout (both plain MLPs on raw observations)
     run_arm(ctx)           `model.learn(total_timesteps=budget)` on the standard Gymnasium env; a callback
                            scores snapshots with the one evaluator and stops at exactly the env-step budget
@@ -45,15 +45,14 @@ NET_ARCH = [256, 256]
 INT_KEYS = {"batch_size", "buffer_size", "learning_starts", "target_update_interval", "train_freq", "gradient_steps"}
 
 
-def hyperparameters(cfg) -> tuple[dict, str]:
+def hyperparameters(env_id: str, overrides: dict | None = None) -> tuple[dict, str]:
     """The settings `DQN(...)` gets and where they come from (baselines.sb3_overrides replace single keys)."""
-    env_id = cfg.env.id
     if env_id in RL_ZOO:
         params, source = dict(RL_ZOO[env_id]), f"{RL_ZOO_SOURCE} ({env_id})"
     else:
         params = dict(RL_ZOO[DEFAULT_ENV])
         source = f"{RL_ZOO_SOURCE} ({DEFAULT_ENV}: RL Zoo has no entry for {env_id})"
-    overrides = {k: (int(v) if k in INT_KEYS else float(v)) for k, v in cfg.baselines.sb3_overrides.items()}
+    overrides = {k: (int(v) if k in INT_KEYS else float(v)) for k, v in (overrides or {}).items()}
     if overrides:
         params.update(overrides)
         source += f", with baselines.sb3_overrides {sorted(overrides)}"
@@ -117,7 +116,7 @@ def run_arm(ctx) -> ArmResult:
 
     cfg = ctx.cfg
     total = budget(cfg)
-    params, source = hyperparameters(cfg)
+    params, source = hyperparameters(cfg.env.id, cfg.baselines.sb3_overrides)
     marks = evaluation_marks(cfg, total)
     # SB3's q_net is ReLU; our evaluator takes the activation from network.activation
     evaluator = ctx.evaluator if ctx.evaluator.activation == "relu" else Evaluator(
