@@ -181,6 +181,10 @@ class BaselineConfig(_Section):
     epsilon_end: float = Field(default=0.05, ge=0, le=1)
     epsilon_fraction: float = Field(default=0.5, gt=0, le=1)
     """share of the dqn arm's env steps over which epsilon decays linearly"""
+    rllib_settings: Literal["tuned_example", "ours"] = "tuned_example"
+    """rllib_dqn arm: RLlib's own tuned example (rllib/tuned_examples/dqn/cartpole_dqn.py: dueling double DQN,
+    prioritized replay, n-step 2-5, its network and schedule) on the standard env, or `ours` = the dqn arm's
+    learner, network, initial weights and budget (docs/rllib.md)"""
     sb3_overrides: dict[SB3Key, float] = Field(default_factory=dict)
     """sb3_dqn arm: settings that replace single keys of RL Zoo's tuned ones (e.g. {learning_starts: 100})"""
     sb3_evaluations: Optional[int] = Field(default=None, ge=1)

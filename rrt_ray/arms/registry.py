@@ -13,7 +13,11 @@ from rrt_ray.arms.protocol import run_dqn, run_fixed_buffer, run_rrt_paper
 
 
 def run_rllib_dqn(ctx: Context) -> ArmResult:
-    from rrt_ray.arms.rllib_baseline import run_arm  # RLlib only when asked for
+    # RLlib only when asked for; baselines.rllib_settings: its tuned example, or our dqn arm's settings
+    if ctx.cfg.baselines.rllib_settings == "tuned_example":
+        from rrt_ray.arms.rllib_tuned import run_arm
+    else:
+        from rrt_ray.arms.rllib_baseline import run_arm
 
     return run_arm(ctx)
 

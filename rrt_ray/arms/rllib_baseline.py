@@ -1,4 +1,5 @@
-"""RLlib's own DQN configured as our `dqn` arm (arm `rllib_dqn`), scored by our evaluator.
+"""RLlib's own DQN configured as our `dqn` arm (arm `rllib_dqn` with baselines.rllib_settings `ours`; the
+default `tuned_example` is in rllib_tuned.py), scored by our evaluator.
 
     to_rllib(cfg)            our Config -> ray.rllib DQNConfig (the table is in docs/rllib.md)
     field_mapping(cfg, rl)   each mapped field as (ours, in RLlib units) vs (read back from RLlib)
@@ -7,7 +8,8 @@
                              `rrt_ray.evaluation.evaluate.Evaluator`
 
 RLlib counts in sampled env steps where we count gradient updates; `Plan` does the conversion.
-Weights are mapped in `rllib_weights.py` and the env is built in `rllib_env.py`; they, this module and `rllib_rrt.py` alone import RLlib.
+Weights are mapped in `rllib_weights.py` and the env is built in `rllib_env.py`; they, this module, `rllib_tuned.py`
+and `rllib_rrt.py` alone import RLlib.
 """
 
 from __future__ import annotations
@@ -191,7 +193,9 @@ def _get(d: dict, *keys, default=None):
 
 def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optional[Callable[[dict], None]],
                        evaluator: Evaluator | None = None,
-                       on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> tuple[list[dict], int, int]:
+                       on_divergence: Optional[Callable[[DivergenceError], None]] = None, *,
+                       weights: Callable = learner_weights,
+                       every_env_steps: int | None = None) -> tuple[list[dict], int, int]:
     """`algo.train()` until the env-step budget or the updates are spent; evaluate at each eval_every mark.
 
     One `algo.train()` is one training_step (`fragment` env steps, then `updates_per_step` updates),
@@ -200,10 +204,12 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
     RLlib's TD loss and mean Q of each training_step are checked as our learner checks its own
     (`learner.divergence`): with learner.on_divergence stop a divergence raises DivergenceError (the arm
     ends there), with warn the first one goes to `on_divergence` and training goes on.
+    `weights(algo)` gives the weights the evaluator scores; with `every_env_steps` a row comes at each
+    multiple of that many sampled env steps instead of each learner.eval_every updates.
     """
     evaluator = evaluator or Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
     rllib_eval = algo.config.evaluation_interval == NEVER
-    batch, every = cfg.learner.batch_size, cfg.learner.eval_every
+    batch, every = algo.config.total_train_batch_size, cfg.learner.eval_every  # ours, or the tuned example's
     t0 = time.perf_counter()
     rows: list[dict] = []
     latest: dict[str, float] = {}  # RLlib's figures, kept from the iteration that last reported them
@@ -211,7 +217,7 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
     def evaluate(updates: int, env_steps: int) -> None:
         row = {"arm": arm, "phase": "train", "updates": updates, "env_steps": env_steps,
                "wall_s": round(time.perf_counter() - t0, 3)}
-        row.update(evaluator(learner_weights(algo)))
+        row.update(evaluator(weights(algo)))
         if rllib_eval:
             value = _get(algo.evaluate(), "env_runners", "episode_return_mean")
             if value is not None and np.isfinite(value):
@@ -224,7 +230,7 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
 
     evaluate(0, 0)
     env_steps = updates = 0
-    mark = every
+    mark, env_mark = every, every_env_steps
     warned = False
     while env_steps < plan.total_env_steps and updates < plan.updates:
         result = algo.train()
@@ -248,16 +254,19 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
             warned = True
             if on_divergence is not None:
                 on_divergence(err)
-        if updates >= mark or env_steps >= plan.total_env_steps or updates >= plan.updates:
+        due = updates >= mark if env_mark is None else env_steps >= env_mark
+        if due or env_steps >= plan.total_env_steps or updates >= plan.updates:
             evaluate(updates, env_steps)
             mark = (updates // every + 1) * every
+            if env_mark is not None:
+                env_mark = (env_steps // every_env_steps + 1) * every_env_steps
     return rows, env_steps, updates
 
 
 def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None, *,
                   rllib_eval_episodes: int = 0, evaluator: Evaluator | None = None,
                   on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> ArmResult:
-    """Arm `rllib_dqn`: RLlib's DQN with our dqn arm's settings and initial weights, our evaluator.
+    """Arm `rllib_dqn` (rllib_settings `ours`): RLlib's DQN with our dqn arm's settings and initial weights.
 
     rllib_eval_episodes > 0 also runs RLlib's own greedy evaluation each iteration (reported as
     `rllib/episode_return_mean`; it costs that many extra episodes per row).
@@ -280,7 +289,8 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
         algo.stop()
     return ArmResult(rows=rows, env_steps_by_phase={"rllib_sampled": env_steps}, updates=updates,
                      wall_s=time.perf_counter() - t0,
-                     extra={"buffer": buffer, "rllib": {"plan": asdict(plan), "q_mapping_rel_err": map_err,
+                     extra={"buffer": buffer, "rllib": {"settings": "ours", "plan": asdict(plan),
+                                                        "q_mapping_rel_err": map_err,
                                                         "config_mismatches": {k: [str(a), str(b)] for k, (a, b)
                                                                               in checked.items()},
                                                         "not_replicated": not_replicated(cfg)}})
@@ -299,6 +309,7 @@ def not_replicated(cfg: Config) -> list[str]:
 
 
 def run_arm(ctx) -> ArmResult:
-    """`registry.ARMS`-style entry: a `context.Context` in, rows logged to its recorder and evaluator."""
+    """`registry.ARMS`-style entry (baselines.rllib_settings `ours`): a `context.Context` in, rows logged to
+    its recorder and evaluator."""
     return run_rllib_dqn(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder is not None else None,
                          evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_dqn:train", err))

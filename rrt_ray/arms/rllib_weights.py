@@ -1,6 +1,7 @@
 """Weights and transitions between RLlib's DQN and ours (used by both RLlib arms).
 
     rlmodule_to_qnetwork / qnetwork_to_rlmodule   DefaultDQNTorchRLModule state <-> QNetwork `net.{i}`
+    dueling_to_qnetwork                           a dueling module (encoder, af and vf heads) -> `net.{i}`
     initial_weights, seed_replay                  our arms' initial weights and minibatch stream, for RLlib
     load_weights / learner_weights                into / out of the algorithm's learner (and env runners)
     module_q_values, q_mapping_error              checks that the two networks compute the same Q
@@ -35,6 +36,34 @@ def rlmodule_to_qnetwork(state: dict) -> Weights:
         out[f"net.{2 * k}.weight"] = np.array(w, np.float32)
         out[f"net.{2 * k}.bias"] = np.array(b, np.float32)
     return out
+
+
+def dueling_to_qnetwork(state: dict) -> Weights:
+    """A dueling DefaultDQNTorchRLModule (num_atoms 1) as one plain MLP on raw observations.
+
+    Q = V + A - mean(A): the encoder's layers stay; the two heads' hidden layers are stacked side by side
+    (they read the same encoder output), and the last layer computes A - mean(A) + V from both. The
+    activations are the encoder's for its layers, then the heads' (NumpyQ takes one per hidden layer)."""
+    enc, af, vf = (_linears(state, f"{p}.net.mlp.") for p in ("encoder", "af", "vf"))
+    if len(af) != len(vf) or len(af) < 1:
+        raise ValueError("dueling heads must have the same depth")
+    layers = list(enc)
+    for (wa, ba), (wv, bv) in zip(af[:-1], vf[:-1]):  # side by side: block-diagonal after the first
+        if len(layers) == len(enc):
+            layers.append((np.concatenate([wa, wv]), np.concatenate([ba, bv])))
+        else:
+            z_av, z_va = np.zeros((wa.shape[0], wv.shape[1])), np.zeros((wv.shape[0], wa.shape[1]))
+            layers.append((np.block([[wa, z_av], [z_va, wv]]), np.concatenate([ba, bv])))
+    (wa, ba), (wv, bv) = af[-1], vf[-1]
+    wa64, ba64 = wa.astype(np.float64), ba.astype(np.float64)
+    w_adv = wa64 - wa64.mean(axis=0, keepdims=True)  # A - mean(A) is linear in the advantage features
+    w_val = np.repeat(wv.astype(np.float64), wa.shape[0], axis=0)
+    if len(af) == 1:  # no head hidden layers: both read the encoder output
+        layers.append((w_adv + w_val, ba64 - ba64.mean() + bv.astype(np.float64)))
+    else:
+        layers.append((np.concatenate([w_adv, w_val], axis=1), ba64 - ba64.mean() + bv.astype(np.float64)))
+    return {f"net.{2 * k}.{part}": np.asarray(v, np.float32) for k, (w, b) in enumerate(layers)
+            for part, v in (("weight", w), ("bias", b))}
 
 
 def qnetwork_to_rlmodule(weights: Weights, *, target: bool = True) -> dict[str, np.ndarray]:

@@ -44,7 +44,7 @@ def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
 
 
 class Evaluator:
-    def __init__(self, *, env_cfg: EnvConfig, eval_cfg, activation: str = "relu"):
+    def __init__(self, *, env_cfg: EnvConfig, eval_cfg, activation: str | tuple[str, ...] = "relu"):
         # scoring env: the same Gymnasium id with standard rewards and Gymnasium's own time limit
         self.env = make_env(EnvConfig(id=env_cfg.id))
         # paper_style: the training env as configured (shaping / step cap included)

@@ -70,9 +70,12 @@ class QNetwork(nn.Module):
 
 
 class NumpyQ:
-    """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays)."""
+    """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays).
 
-    def __init__(self, weights: Weights, activation: str = "relu"):
+    `activation` is one name for every hidden layer, or one per hidden layer (a peer's network folded into
+    this layout, e.g. RLlib's tanh encoder under relu dueling heads)."""
+
+    def __init__(self, weights: Weights, activation: str | tuple[str, ...] = "relu"):
         linear = sorted({k.rsplit(".", 1)[0] for k in weights}, key=lambda k: int(k.split(".")[1]))
         # store transposed, contiguous float32: obs @ W.T is the hot operation
         self.layers = [
@@ -80,6 +83,10 @@ class NumpyQ:
             for name in linear
         ]
         self.activation = activation
+        hidden = len(self.layers) - 1
+        self.activations = (activation,) * hidden if isinstance(activation, str) else tuple(activation)
+        if len(self.activations) != hidden:
+            raise ValueError(f"activation={activation!r}: one per hidden layer ({hidden})")
         self.n_actions = self.layers[-1][1].shape[0]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -89,7 +96,7 @@ class NumpyQ:
             x = x @ w
             x += b
             if i < last:
-                if self.activation == "relu":
+                if self.activations[i] == "relu":
                     np.maximum(x, 0.0, out=x)
                 else:
                     np.tanh(x, out=x)

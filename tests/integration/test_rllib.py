@@ -215,3 +215,57 @@ def test_shaped_env_gives_rllib_our_training_reward():
         state = res.state
         np.testing.assert_allclose(obs, res.obs)
         assert reward == pytest.approx(res.reward) and (term, trunc) == (res.terminated, res.truncated)
+
+
+# -- rllib_settings: tuned_example (the default) ---------------------------------------------------
+def test_the_tuned_examples_dueling_network_folds_into_one_plain_mlp(ray_local):
+    """Q = V + A - mean(A) of RLlib's dueling module, with random (non-zero) biases, equals NumpyQ on the
+    folded weights with the per-layer activations (tanh encoder, relu heads)."""
+    import torch
+
+    from rrt_ray.arms import rllib_tuned as rt
+
+    for env_id, obs_dim, n_actions in (("CartPole-v1", 4, 2), ("Acrobot-v1", 6, 3)):
+        algo = rt.tuned_config(build_config({"env": {"id": env_id}}), per_iteration=5).build_algo()
+        try:
+            module = algo.get_module(rw.MODULE_ID)
+            with torch.no_grad():
+                for name, p in module.named_parameters():
+                    if name.endswith("bias"):
+                        p.copy_(torch.randn_like(p))
+            state = {k: v.detach().numpy() for k, v in module.state_dict().items()}
+            weights = rw.dueling_to_qnetwork(state)
+            assert [weights[f"net.{i}.weight"].shape for i in (0, 2, 4)] == [(256, obs_dim), (512, 256),
+                                                                             (n_actions, 512)]
+            assert rt.mapping_error(module, weights, obs_dim) < 1e-5
+            assert rt.mapping_error(module, weights, obs_dim, activation="relu") > 1e-3  # the tanh layer matters
+        finally:
+            algo.stop()
+
+
+def test_rllib_dqn_defaults_to_the_tuned_example_at_our_budget(ray_local, tmp_path):
+    from rrt_ray.arms.run import run
+
+    # 1,100 env steps: RLlib learns after 1,000, one update of 32 per 5-step fragment (n_step's upper end)
+    cfg = build_config({"run": {"arms": ["rllib_dqn"], "progress": False}, "tree": {"n_samples": 1100},
+                        "learner": {"updates": 20, "eval_every": 10}, "eval": {"episodes": 3, "validation_episodes": 2}})
+    assert cfg.baselines.rllib_settings == "tuned_example"
+    _, summary = run(cfg, tmp_path / "tuned")
+    arm = summary["arms"]["rllib_dqn"]
+    assert arm["env_steps_by_phase"] == {"rllib_sampled": 1100} and arm["updates"] == 21
+    rl = arm["rllib"]
+    assert rl["settings"] == "tuned_example" and "cartpole_dqn.py" in rl["source"]
+    assert rl["tuned_example"]["dueling"] is True and rl["rllib_defaults"]["rollout_fragment_length"] == 5
+    assert rl["plan"]["env_steps_per_row"] == 550 and rl["q_mapping_rel_err"] < 1e-5 and rl["not_replicated"] == []
+    assert arm["selected_val_mean"] is not None
+
+
+def test_the_tuned_example_names_its_source_per_env():
+    from rrt_ray.arms import rllib_tuned as rt
+
+    assert "no DQN tuned example" not in rt.tuned_example_for("CartPole-v1")[1]
+    for env_id in ("Acrobot-v1", "MountainCar-v0"):
+        settings, source = rt.tuned_example_for(env_id)
+        assert settings is rt.TUNED_EXAMPLE and f"no DQN tuned example for {env_id}" in source
+    assert rt.iteration_steps(5000, 5, 20) == 250 and rt.iteration_steps(50000, 5, 30) == 1250
+    assert rt.iteration_steps(1100, 5, 2) == 550 and rt.iteration_steps(7, 5, 2) == 5

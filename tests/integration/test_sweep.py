@@ -1,5 +1,6 @@
 """A tiny sweep with every arm through Tune on a real 2-CPU Ray, then `rrt-ray report` on it."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -11,6 +12,8 @@ from rrt_ray.tune.tuner import REPORT_KEYS, sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 ALL_ARMS = ["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
+if importlib.util.find_spec("stable_baselines3") is not None:  # the optional extra sb3 (installed by `make test`)
+    ALL_ARMS.append("sb3_dqn")
 
 
 @pytest.mark.ray
@@ -20,7 +23,9 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
         f"base: {ROOT / 'configs/cartpole_quick.yaml'}\n"
         + f"arms: {json.dumps(ALL_ARMS)}\nseeds: [0]\ngrid: {{tree.rollout_k: [5]}}\n"
         + "set: {learner.updates: 30, learner.eval_every: 15, learner.batch_size: 32, guide.pool_size: 300,"
-          " tree.n_samples: 120, eval.episodes: 3, network.hidden: [32], explorer.warmup_steps: 20}\n")
+          " tree.n_samples: 120, eval.episodes: 3, network.hidden: [32], explorer.warmup_steps: 20,"
+          # sb3_dqn: RL Zoo's CartPole settings would not learn before step 1,000
+          " baselines.sb3_overrides: {learning_starts: 10, train_freq: 16, gradient_steps: 4}}\n")
     experiment, grid, errors = sweep(str(sweep_file), out_dir=str(tmp_path / "out"))
     assert errors == []
     assert len(grid) == len(ALL_ARMS)
@@ -41,7 +46,7 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
             assert arm["selected_eval_mean"] is not None and arm["selected_updates"] is not None, path
     out = report.main(experiment)
     table = pd.read_csv(out / "report.csv")
-    assert set(table["arm"]) == {"rrt", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"}  # rrt_online is rrt, mode online
+    assert set(table["arm"]) == set(ALL_ARMS) - {"rrt_online"}  # rrt_online is rrt, mode online
     assert "run.mode" in table.columns and table["selected_mean"].notna().all()
     pngs = list(out.glob("*.png"))
     assert any(p.name.startswith("convergence_CartPole-v1") for p in pngs)

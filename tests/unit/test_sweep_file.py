@@ -39,7 +39,7 @@ def test_repo_sweep_files_validate():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("arms: [rrt, ppo]\n", r"arms.1='ppo': unknown arm \(allowed: rrt, rrt_online, fixed_buffer, dqn, rllib_dqn, rllib_rrt\)"),
+    ("arms: [rrt, ppo]\n", r"arms.1='ppo': unknown arm \(allowed: rrt, rrt_online, fixed_buffer, dqn, rllib_dqn, rllib_rrt, sb3_dqn\)"),
     ("arms: [rrt]\ngrid: {tree.rollout_k: [5, 0]}\n", r"sweep trial .*rollout_k=0.*: tree.rollout_k=0: Input should be greater than or equal to 1"),
     ("arms: [rrt]\ngrid: {tree.rollout_k: 5}\n", r"grid.tree.rollout_k=5: Input should be a valid list"),
     ("arms: [rrt]\ngird: {tree.rollout_k: [5]}\n", r"gird: unknown sweep key \(allowed: .*grid"),
