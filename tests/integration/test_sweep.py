@@ -31,11 +31,13 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
     assert len(grid) == len(ALL_ARMS)
 
     # every arm reports the same metric keys to Tune
+    # (a trial that made no update has no TD loss: rllib_dqn's tuned example learns after 1,000 env steps)
     keys = {}
     for result in grid:
         df = result.metrics_dataframe
-        keys[result.config["trial"]["arm"]] = {c for c in df.columns if c in REPORT_KEYS or c.startswith("eval/")}
-    assert all(k == keys["rrt"] for k in keys.values()), keys
+        found = {c for c in df.columns if c in REPORT_KEYS or c.startswith("eval/")}
+        keys[result.config["trial"]["arm"]] = found | ({"learner/td_loss"} if df["updates"].max() == 0 else set())
+    assert all(k == keys["rrt"] for k in keys.values()), {a: k ^ keys["rrt"] for a, k in keys.items() if k != keys["rrt"]}
     assert {"eval/return_mean", "eval/val_return_mean", "env_steps", "updates"} <= keys["rrt"]
 
     # each trial left an ordinary run folder; the report reads them all
