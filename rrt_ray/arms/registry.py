@@ -1,6 +1,6 @@
 """The arm table: an arm's name (and, for `rrt`, run.mode) -> the function that runs it on a Context.
 
-The only module that imports every kind of arm; the RLlib arms and online mode are imported only
+The only module that imports every kind of arm; the RLlib and SB3 arms and online mode are imported only
 when asked for. Nothing an arm module imports depends on this one, so the table closes no cycle.
 """
 
@@ -13,7 +13,11 @@ from rrt_ray.arms.protocol import run_dqn, run_fixed_buffer, run_rrt_paper
 
 
 def run_rllib_dqn(ctx: Context) -> ArmResult:
-    from rrt_ray.arms.rllib_baseline import run_arm  # RLlib only when asked for
+    # RLlib only when asked for; baselines.rllib_settings: its tuned example, or our dqn arm's settings
+    if ctx.cfg.baselines.rllib_settings == "tuned_example":
+        from rrt_ray.arms.rllib_tuned import run_arm
+    else:
+        from rrt_ray.arms.rllib_baseline import run_arm
 
     return run_arm(ctx)
 
@@ -24,7 +28,14 @@ def run_rllib_rrt(ctx: Context) -> ArmResult:
     return run_arm(ctx)
 
 
-ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt}
+def run_sb3_dqn(ctx: Context) -> ArmResult:
+    from rrt_ray.arms.sb3_baseline import run_arm  # stable_baselines3 only when asked for
+
+    return run_arm(ctx)
+
+
+ARMS = {"fixed_buffer": run_fixed_buffer, "dqn": run_dqn, "rllib_dqn": run_rllib_dqn, "rllib_rrt": run_rllib_rrt,
+        "sb3_dqn": run_sb3_dqn}
 
 
 def arm_runner(arm: str, mode: str) -> Callable[[Context], ArmResult] | None:

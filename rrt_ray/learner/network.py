@@ -94,9 +94,12 @@ class QNetwork(nn.Module):
 
 
 class NumpyQ:
-    """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays)."""
+    """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays).
 
-    def __init__(self, weights: Weights, activation: str = "relu"):
+    `activation` is one name for every hidden layer, or one per hidden layer (a peer's network folded into
+    this layout, e.g. RLlib's tanh encoder under relu dueling heads)."""
+
+    def __init__(self, weights: Weights, activation: str | tuple[str, ...] = "relu"):
         linear = sorted({k.rsplit(".", 1)[0] for k in weights if k.startswith("net.")}, key=lambda k: int(k.split(".")[1]))
         self.features = None
         if "features.weight" in weights:
@@ -108,6 +111,10 @@ class NumpyQ:
             for name in linear
         ]
         self.activation = activation
+        hidden = len(self.layers) - 1
+        self.activations = (activation,) * hidden if isinstance(activation, str) else tuple(activation)
+        if len(self.activations) != hidden:
+            raise ValueError(f"activation={activation!r}: one per hidden layer ({hidden})")
         self.n_actions = self.layers[-1][1].shape[0]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -120,7 +127,7 @@ class NumpyQ:
             x = x @ w
             x += b
             if i < last:
-                if self.activation == "relu":
+                if self.activations[i] == "relu":
                     np.maximum(x, 0.0, out=x)
                 else:
                     np.tanh(x, out=x)
