@@ -65,7 +65,7 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
         if forest:  # the same snapshot acting through the forest where it holds the state
             policy = ForestQ(graph.graph, graph.pessimistic().q,
-                             NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation))
+                             NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation), floor=graph.low)
             rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, {**(metrics or {}), **graph.stats()},
                                      policy=policy))
 

@@ -155,7 +155,7 @@ def run_arm(ctx) -> ArmResult:
     states = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
     threads = torch.get_num_threads()
     try:
-        env = gym.make(cfg.env.id)  # the standard env: Gymnasium's rewards and time limit
+        env = _standard_env(cfg.env.id)
         model = LoggedDQN("MlpPolicy", env, policy_kwargs={"net_arch": list(NET_ARCH)}, seed=seed, device="cpu",
                     verbose=0, **params)
         evaluate(model, 0)
@@ -178,3 +178,17 @@ def run_arm(ctx) -> ArmResult:
                      extra={"buffer": buffer, "sb3": {"hyperparameters": {**params, "net_arch": list(NET_ARCH), "policy": "MlpPolicy"},
                                     "source": source, "version": stable_baselines3.__version__, "seed": seed,
                                     "evaluations": len(marks), "not_applied": not_applied}})
+
+
+GYMNASIUM_AS_IS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+
+
+def _standard_env(env_id: str):
+    """The env SB3 trains on: Gymnasium's own for the classic envs (as RL Zoo runs them); any other env through
+    its adapter (AdapterEnv: Gymnasium's rewards, termination and time limit, and the observation our
+    evaluator scores the q_net on, e.g. MiniGrid fully observed instead of its partial dict view)."""
+    if env_id in GYMNASIUM_AS_IS:
+        return gym.make(env_id)
+    from rrt_ray.envs.gym_env import AdapterEnv
+
+    return AdapterEnv(env_id)

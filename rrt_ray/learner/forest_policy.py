@@ -17,8 +17,13 @@ from rrt_ray.learner.graph_values import ForestGraph
 
 class ForestQ:
     def __init__(self, graph: ForestGraph, q_table: np.ndarray, network: Callable[[np.ndarray], np.ndarray] | None,
-                 radius: float | None = None):
+                 radius: float | None = None, floor: float | None = None):
+        """floor: the lower bound the values were filled with; a vertex whose every action sits at it knows
+        no path anywhere better, and there the network acts instead."""
         self.graph, self.q_table, self.network = graph, np.asarray(q_table, np.float32), network
+        best = self.q_table.max(axis=1)
+        self.knows = best > floor + 1e-6 * max(1.0, abs(floor)) if floor is not None and network is not None else (
+            np.ones(len(best), bool))
         # a query within one cell of a vertex (half a step for exact merging of continuous states) uses it
         self.radius = (graph.resolution if graph.resolution > 0 else 0.0) if radius is None else float(radius)
         self.z = ((graph.vertex_obs - graph.low) / graph.span).astype(np.float32)
@@ -46,6 +51,7 @@ class ForestQ:
             out = np.zeros((len(obs), self.q_table.shape[1]), np.float32)
         v = self.vertices(obs)
         hit = v >= 0
+        hit[hit] = self.knows[v[hit]]
         out[hit] = self.q_table[v[hit]]
         self.hits += int(hit.sum())
         self.queries += len(obs)

@@ -125,3 +125,16 @@ def test_the_forest_policy_acts_by_graph_values_where_it_has_the_state_and_by_th
     assert q.argmax(axis=1).tolist() == [0, 1, 0]  # 0 -> 1 -> goal from the graph; 7 is unknown: the network
     np.testing.assert_allclose(q[2], [5.0, -5.0])
     assert (policy.hits, policy.queries) == (2, 3)
+
+
+def test_the_forest_policy_leaves_vertices_that_know_no_path_above_the_floor_to_the_network():
+    from rrt_ray.learner.forest_policy import ForestQ
+
+    low = -1 / (1 - G)
+    g = ForestGraph(edges([(0, 0, -1, 1, 0, 0), (1, 1, 0, 2, 1, 0), (5, 0, -1, 6, 0, 0)]), n_actions=2,
+                    gamma=G, resolution=0)
+    b = g.backup(fill=low)
+    net = lambda obs: np.tile([[0.0, 1.0]], (len(obs), 1))
+    policy = ForestQ(g, b.q, net, floor=low)
+    # 0 knows a path (action 0); 5 -> 6 leads nowhere better than the floor: the network's action 1
+    assert policy(np.array([[0.0], [5.0]], np.float32)).argmax(axis=1).tolist() == [0, 1]
