@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -37,6 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--overwrite", action="store_true",
                    help="replace the run already in --out (by default a folder holding a run is refused)")
     r.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    r.add_argument("--allow-large", action="store_true",
+                   help="run even when the run's estimated peak memory exceeds the memory available")
     s = sub.add_parser("sweep", help="run a sweep file's trials with Ray Tune")
     s.add_argument("sweep", help="sweep YAML, or a shipped sweep's name (e.g. quick_k; see `rrt-ray configs`)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -82,31 +85,38 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(143 if terminated else 130)
     except OSError as err:  # a folder that cannot be written, a full disk: one line, not a traceback
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
-        print(f"rrt-ray: error: {err.strerror or err}{where}", file=sys.stderr)
-        raise SystemExit(1)
+        out = getattr(args, "out", None)
+        inside = out and err.filename and os.path.abspath(str(err.filename)).startswith(os.path.abspath(out))
+        flag = f"--out {out!r}: " if inside else ""
+        print(f"rrt-ray: error: {flag}{err.strerror or err}{where}", file=sys.stderr)
+        raise SystemExit(2)
 
 
 def _run(args) -> int:
     from pathlib import Path
 
+    if args.out is not None and not args.out.strip():
+        raise ConfigError(f"--out {args.out!r}: give a folder name (or leave --out out: "
+                          f"<run.out_dir>/<run.name>-<timestamp>)")
     if args.resume:
         given = [name for name, on in (("CONFIG", args.config), ("--out", args.out), ("--overwrite", args.overwrite))
                  if on]
         if given:
             raise ConfigError(f"--resume {args.resume!r}: {' and '.join(given)} cannot be given with --resume "
                               f"(a resume continues with the run's own config.yaml, in its own folder)")
-        if not Path(args.resume).is_dir():
-            raise ConfigError(f"--resume {args.resume!r}: no such folder")
-        saved = Path(args.resume) / "config.yaml"
-        if not saved.is_file():
-            raise ConfigError(f"--resume {args.resume!r}: no config.yaml there (not a run folder)")
-        cfg = load_config(saved, args.overrides)
-        run_dir = Path(args.resume)
+        run_dir = _resume_folder(args.resume)
+        saved = run_dir / "config.yaml"
+        try:
+            cfg = load_config(saved, args.overrides)
+        except ConfigError as err:  # a torn run config: say which file, so it can be restored
+            raise ConfigError(str(err) if str(saved) in str(err) else f"--resume {args.resume!r}: {saved}: {err}") \
+                from None
     else:
         if not args.config:
             raise ConfigError("config: give a YAML config (or --resume DIR)")
         cfg = load_config(args.config, args.overrides)
         run_dir = Path(args.out) if args.out else None
+    from rrt_ray.arms.budget import check_actors, check_memory
     from rrt_ray.arms.run import check_run_dir, check_runnable, run  # late: torch, after the config checks
     from rrt_ray.evaluation.results import new_run_dir
 
@@ -114,14 +124,44 @@ def _run(args) -> int:
     if args.print_config:
         print(cfg.to_yaml(), end="")
         return 0
+    check_memory(cfg, args.allow_large)  # before anything is written or allocated
+    check_actors(cfg)
     if not args.resume:
         check_run_dir(run_dir, args.overwrite)  # before anything is written
         run_dir = run_dir or new_run_dir(cfg.run.out_dir, cfg.run.name)
+    print(f"[rrt-ray] run {cfg.run.name}: arms {', '.join(cfg.run.arms)}, results in {run_dir}"
+          + (" (resumed)" if args.resume else ""), file=sys.stderr, flush=True)
     args.continue_with = _resume_hint(run_dir)
-    run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None, overwrite=args.overwrite)
+    run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None, overwrite=args.overwrite,
+                           allow_large=args.allow_large)
     print((run_dir / "summary.md").read_text())
     print(f"results: {run_dir}")
     return 0
+
+
+def _resume_folder(given: str):
+    """The run folder `--resume` names, with a checkpoint in it (RUN/checkpoint itself resolves to RUN)."""
+    from pathlib import Path
+
+    from rrt_ray.distributed.checkpoint import DIR, check_run_config
+
+    path = Path(given)
+    if not path.is_dir():
+        raise ConfigError(f"--resume {given!r}: no such folder")
+    if path.name == DIR and (path.parent / "config.yaml").is_file() and (path.parent / DIR).resolve() == path.resolve():
+        print(f"[rrt-ray] --resume {given}: a run's checkpoint folder; resuming its run folder {path.parent}",
+              file=sys.stderr)
+        path = path.parent  # never a run nested inside the checkpoint
+    if not (path / "config.yaml").is_file():
+        raise ConfigError(f"--resume {given!r}: no config.yaml there (not a run folder)")
+    if not (path / DIR / "config.yaml").is_file():
+        if (path / "arms.json").is_file() or any(path.glob("*.npz")):
+            raise ConfigError(f"--resume {given!r}: a checkpoint folder outside its run folder; give the run "
+                              f"folder that holds it as {DIR}/")
+        raise ConfigError(f"--resume {given!r}: no checkpoint here ({DIR}/config.yaml is missing; a run writes it "
+                          f"as it starts): nothing to resume; start a new run with CONFIG --out")
+    check_run_config(path)
+    return path
 
 
 def _resume_hint(run_dir):

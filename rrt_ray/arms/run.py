@@ -10,6 +10,7 @@ from typing import Callable
 
 import numpy as np
 
+from rrt_ray.arms import budget
 from rrt_ray.arms.context import Context, arm_summary
 from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
@@ -54,14 +55,18 @@ def check_run_dir(run_dir: Path | None, overwrite: bool = False) -> None:
 
 
 def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = None,
-        on_row: Callable[[dict], None] | None = None, overwrite: bool = False) -> tuple[Path, dict]:
+        on_row: Callable[[dict], None] | None = None, overwrite: bool = False,
+        allow_large: bool = False) -> tuple[Path, dict]:
     """Run the configured arms into run_dir, calling on_row(row) after each evaluation.
 
     With `resume` (an interrupted run's folder, or its checkpoint folder), finished arms are taken
     from the checkpoint and an unfinished online loop continues from its last loop boundary; the whole
     checkpoint is read and checked before anything in the folder changes. Without it, a run_dir that
-    already holds a run is refused unless `overwrite` (then that run's files are removed first)."""
+    already holds a run is refused unless `overwrite` (then that run's files are removed first);
+    a run too large for the machine's memory is refused unless `allow_large` (arms/budget.py)."""
     check_runnable(cfg)
+    budget.check_memory(cfg, allow_large)
+    budget.check_actors(cfg)
     loaded = None
     if resume is not None:
         resume = Path(resume)

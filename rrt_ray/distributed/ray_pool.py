@@ -41,6 +41,16 @@ def ensure_ray() -> bool:
     return True
 
 
+def _wait_placed(refs: list, cpus: float, after_s: float = 5.0) -> None:
+    """Actors Ray cannot place yet (a cluster short of CPUs) wait silently: say what they wait for, once."""
+    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=after_s)
+    if len(ready) < len(refs):
+        free, total = ray.available_resources().get("CPU", 0.0), ray.cluster_resources().get("CPU", 0.0)
+        print(f"[rrt-ray] waiting for Ray to start {len(refs) - len(ready)} of {len(refs)} explorer actor(s), "
+              f"each needs {{'CPU': {cpus:g}}} (explorer.cpus_per_actor); the cluster has {free:g} of {total:g} "
+              f"CPUs free", file=sys.stderr, flush=True)
+
+
 def restart_seed(seed: np.random.SeedSequence, restarts: int) -> np.random.SeedSequence:
     """The seed of an actor's life number `restarts` (0 = its first): deterministic and distinct."""
     if restarts == 0:
@@ -74,6 +84,7 @@ class RayPool:
         self.slots = [_Slot(ExplorerActor.options(**options).remote(), s) for s in seeds]
         for slot in self.slots:
             slot.build_ref = slot.handle.build.remote(self._recipe(slot.seed, 0), self.version, self.weights_ref)
+        _wait_placed([slot.build_ref for slot in self.slots], options["num_cpus"])
         ray.get([slot.build_ref for slot in self.slots])  # a bad config fails here, with its own error
         self._flight: dict[object, tuple[int, int, float | None, int]] = {}  # ref -> (slot, n, epsilon, order)
         self._order = 0

@@ -107,6 +107,25 @@ def check_adapter_class(cls: type, shown: str, env_id: str | None = None) -> Non
                           f"observation in hidden state `state`; the tree embeds its random targets with it)")
 
 
+SUPPORTED_SPACES = "a flat Box observation (shape (n,)) and a Discrete action space"
+
+
+def _space(space) -> str:
+    shape = getattr(space, "shape", None)
+    return f"{type(space).__name__}{tuple(shape) if shape is not None else ''}"
+
+
+def _check_spaces(env_id: str, env) -> None:
+    """The Q-network is an MLP on one observation vector with one output per action: say so, not a matmul error."""
+    obs, act = env.observation_space, env.action_space
+    if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+        raise ConfigError(f"env.id={env_id!r}: observation space {_space(obs)} is not supported; rrt-ray needs "
+                          f"{SUPPORTED_SPACES} (flatten images or dicts in a wrapper)")
+    if not isinstance(act, gym.spaces.Discrete):
+        raise ConfigError(f"env.id={env_id!r}: action space {_space(act)} is not supported; rrt-ray needs "
+                          f"{SUPPORTED_SPACES}")
+
+
 class GymnasiumRestorable:
     """A Gymnasium env driven through its own (unwrapped) dynamics, from any restored state.
 
@@ -142,9 +161,7 @@ class GymnasiumRestorable:
         self.env = wrapped.unwrapped
         self._adopt(self.env)
         self.max_episode_steps = int(max_episode_steps or wrapped.spec.max_episode_steps)
-        if not isinstance(self.env.action_space, gym.spaces.Discrete):
-            raise ConfigError(f"env.id={self.id!r}: needs a Discrete action space "
-                              f"(got {type(self.env.action_space).__name__})")
+        _check_spaces(self.id, self.env)
         self.n_actions = int(self.env.action_space.n)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.state_low = np.asarray(state_low if state_low is not None else self.default_low, np.float64)
