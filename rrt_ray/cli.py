@@ -116,7 +116,7 @@ def _run(args) -> int:
             raise ConfigError("config: give a YAML config (or --resume DIR)")
         cfg = load_config(args.config, args.overrides)
         run_dir = Path(args.out) if args.out else None
-    from rrt_ray.arms.budget import check_actors, check_memory
+    from rrt_ray.arms.budget import check_actors, check_memory, check_writable
     from rrt_ray.arms.run import check_run_dir, check_runnable, run  # late: torch, after the config checks
     from rrt_ray.evaluation.results import new_run_dir
 
@@ -126,11 +126,12 @@ def _run(args) -> int:
         return 0
     check_memory(cfg, args.allow_large)  # before anything is written or allocated
     check_actors(cfg)
-    if not args.resume:
+    if args.resume:
+        check_writable(run_dir, "--resume")
+    else:
         check_run_dir(run_dir, args.overwrite)  # before anything is written
+        check_writable(run_dir or Path(cfg.run.out_dir), "--out" if run_dir else "run.out_dir")
         run_dir = run_dir or new_run_dir(cfg.run.out_dir, cfg.run.name)
-    print(f"[rrt-ray] run {cfg.run.name}: arms {', '.join(cfg.run.arms)}, results in {run_dir}"
-          + (" (resumed)" if args.resume else ""), file=sys.stderr, flush=True)
     args.continue_with = _resume_hint(run_dir)
     run_dir, summary = run(cfg, run_dir, resume=run_dir if args.resume else None, overwrite=args.overwrite,
                            allow_large=args.allow_large)

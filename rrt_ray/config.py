@@ -369,6 +369,23 @@ def resolve_config(ref: str | Path, kind: str = "config") -> Path:
                       f"(`rrt-ray configs` lists the names)")
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """safe_load, except that a key given twice in one mapping is an error (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                twice = key in seen
+                seen.add(key)
+            except TypeError:  # an unhashable key: SafeLoader reports it itself
+                continue
+            if twice:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        return super().construct_mapping(node, deep)
+
+
 def read_yaml(path: str | Path, what: str) -> Any:
     """A YAML file's data (None when empty), or one ConfigError line naming the file and what is wrong."""
     path = Path(path)
@@ -380,7 +397,7 @@ def read_yaml(path: str | Path, what: str) -> Any:
     except OSError as err:
         raise ConfigError(f"{what}: {path} cannot be read ({err.strerror or err})") from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as err:
         where = getattr(err, "problem_mark", None)
         at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""

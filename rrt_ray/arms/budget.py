@@ -167,3 +167,32 @@ def check_actors(cfg: Config) -> None:
                           f"{e.cpus_per_actor:g} need {need:g} CPUs, and the local Ray instance gets the {cpus} this "
                           f"process may use; lower explorer.num_actors, or share cores with explorer.cpus_per_actor="
                           f"{cpus / e.num_actors:.3g}")
+
+
+def check_writable(folder, flag: str = "--out", min_free: int = 1 << 20) -> None:
+    """A run folder that cannot be created or written, or a full disk: one line now, not an OSError mid-run.
+
+    Probed by creating (and removing) a file in the folder or its nearest existing parent, since os.access
+    says yes to root even on a read-only mount; nothing stays behind."""
+    import errno
+    import os
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    folder = Path(folder)
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        fd, name = tempfile.mkstemp(prefix=".rrt-ray-probe-", dir=probe)
+        os.close(fd)
+        os.unlink(name)
+        free = shutil.disk_usage(probe).free
+    except OSError as err:
+        why = os.strerror(err.errno) if err.errno else str(err)
+        raise ConfigError(f"{flag} {str(folder)!r}: cannot write in {str(probe)!r} ({why}); give a folder you "
+                          f"can write to") from None
+    if free < min_free:
+        raise ConfigError(f"{flag} {str(folder)!r}: the disk holding {str(probe)!r} is full ({size(free)} free; "
+                          f"{os.strerror(errno.ENOSPC)})")

@@ -78,6 +78,8 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
             clear_run(Path(run_dir))
     run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
     run_dir.mkdir(parents=True, exist_ok=True)
+    print(f"[rrt-ray] run {cfg.run.name}: arms {', '.join(cfg.run.arms)}, results in {run_dir}"  # before heavy work
+          + (" (resumed)" if resume is not None else ""), file=sys.stderr, flush=True)
     atomic_write(run_dir / "config.yaml", cfg.to_yaml())
     ckpt = checkpoint.RunCheckpoint(run_dir, loaded)
     finished = ckpt.finished() if resume is not None else {}
@@ -130,9 +132,10 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 notes.append(f"{err}; the arm was stopped" + (f", arms not run: {', '.join(left)}" if left else ""))
                 break
             summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
-            _save_buffers(run_dir, {arm: result.extra.get("buffer")})
+            saved = _save_buffers(run_dir, {arm: result.extra.get("buffer")})
             ckpt.finish_arm(arm, summary["arms"][arm], recorder.rows[first_row:], ctx.evaluator.env_steps,
-                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences)
+                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences,
+                            buffer_sha256=saved.get(arm))
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
                   f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
                   file=sys.stderr)
@@ -159,11 +162,14 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
     return run_dir, summary
 
 
-def _save_buffers(run_dir: Path, buffers: dict) -> None:
-    """Each arm's training buffer (observations and actions) for coverage plots."""
+def _save_buffers(run_dir: Path, buffers: dict) -> dict[str, str]:
+    """Each arm's training buffer (observations and actions) for coverage plots; returns each file's sha256."""
     out = run_dir / "buffers"
     out.mkdir(exist_ok=True)  # one file per arm, written as the arm finishes
+    saved = {}
     for arm, t in buffers.items():
         if t is None:
             continue
         np.savez_compressed(out / f"{arm}.npz", **t.as_dict())
+        saved[arm] = checkpoint.file_sha256(out / f"{arm}.npz")  # a resume and `rrt-ray report` check it
+    return saved

@@ -28,6 +28,7 @@ import numpy as np
 
 from rrt_ray.config import ConfigError
 from rrt_ray.distributed.collect import RESTARTS
+from rrt_ray.distributed.run_files import check_buffers, check_rows, file_sha256  # noqa: F401 (re-exported)
 from rrt_ray.evaluation.results import atomic_write
 
 DIR = "checkpoint"
@@ -86,11 +87,15 @@ def save_tree(path: Path, tree) -> None:
     arrays = pack(tree)
     arrays[_SHA] = np.frombuffer(_digest(arrays).encode(), np.uint8)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)  # a crash mid-write leaves the previous checkpoint intact
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)  # a crash mid-write leaves the previous checkpoint intact
+    except BaseException:  # a full disk, an interrupt: no half-written .tmp left
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class CorruptCheckpoint(ConfigError):
@@ -108,7 +113,10 @@ def load_tree(path: Path):
         raise CorruptCheckpoint(f"{path}: not a readable npz file ({size} bytes; {_short(err)})") from None
     if _META not in arrays:
         raise CorruptCheckpoint(f"{path}: no {_META} entry (not a checkpoint written by rrt-ray)")
-    if _SHA in arrays and arrays[_SHA].tobytes().decode(errors="replace") != _digest(arrays):
+    if _SHA not in arrays:  # seals are not optional: an unsealed file cannot be told from an edited one
+        raise CorruptCheckpoint(f"{path}: no {_SHA} entry, so its contents cannot be checked (torn, edited, or "
+                                f"not written by rrt-ray)")
+    if arrays[_SHA].tobytes().decode(errors="replace") != _digest(arrays):
         raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
     try:
         return unpack(arrays)
@@ -130,7 +138,7 @@ def write_sealed_yaml(path: Path, text: str) -> None:
 
 
 def read_sealed_yaml(path: Path) -> dict:
-    """A YAML file written by write_sealed_yaml (an unsealed one, from older runs, is read as it is)."""
+    """A YAML file written by write_sealed_yaml, checked against its seal (an unsealed one is refused)."""
     import yaml
 
     try:
@@ -138,15 +146,23 @@ def read_sealed_yaml(path: Path) -> dict:
     except UnicodeDecodeError:
         raise CorruptCheckpoint(f"{path}: not UTF-8 text") from None
     body, sep, digest = text.rpartition(_YAML_SEAL)
-    if sep and digest.strip() != _sha(body):
+    if not sep:
+        raise CorruptCheckpoint(f"{path}: no seal line ('{_YAML_SEAL.strip()} ...' at its end), so its contents "
+                                f"cannot be checked (torn, edited, or not written by rrt-ray)")
+    if digest.strip() != _sha(body):
         raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
     try:
-        data = yaml.safe_load(body if sep else text)
+        data = yaml.safe_load(body)
     except yaml.YAMLError as err:
         raise CorruptCheckpoint(f"{path}: not valid YAML ({getattr(err, 'problem', None) or _short(err)})") from None
     if not isinstance(data, dict):
         raise CorruptCheckpoint(f"{path}: holds {type(data).__name__}, not a config mapping")
     return data
+
+
+ARM_KEYS = frozenset({"summary", "rows", "eval_env_steps", "restart_events", "run_wall_s", "divergences",
+                      "buffer_sha256"})
+"""what a finished arm's checkpoint entry holds; buffer_sha256: the digest of buffers/<arm>.npz (None: no buffer)"""
 
 
 def _arms_json(arms: dict) -> str:
@@ -162,13 +178,18 @@ def read_arms(path: Path) -> dict:
         data = json.loads(path.read_bytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise CorruptCheckpoint(f"{path}: not valid JSON ({_short(err)})") from None
-    if isinstance(data, dict) and "sha256" in data and "arms" in data:
-        if data["sha256"] != _sha(json.dumps(data["arms"], sort_keys=True)):
-            raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
-        data = data["arms"]
-    keys = {"summary", "rows", "eval_env_steps", "restart_events", "run_wall_s", "divergences"}
-    if not isinstance(data, dict) or not all(isinstance(v, dict) and keys <= set(v) for v in data.values()):
-        raise CorruptCheckpoint(f"{path}: not a map of finished arms (each with {', '.join(sorted(keys))})")
+    if not isinstance(data, dict):
+        raise CorruptCheckpoint(f"{path}: not a map of finished arms (a {type(data).__name__})")
+    if "sha256" not in data or "arms" not in data:  # seals are not optional: an edited file would be believed
+        raise CorruptCheckpoint(f"{path}: no sha256 seal ({{'sha256': ..., 'arms': ...}}), so its contents cannot "
+                                f"be checked (edited, or not written by rrt-ray)")
+    if data["sha256"] != _sha(json.dumps(data["arms"], sort_keys=True)):
+        raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
+    data = data["arms"]
+    if not isinstance(data, dict) or not all(isinstance(v, dict) and ARM_KEYS <= set(v) for v in data.values()):
+        raise CorruptCheckpoint(f"{path}: not a map of finished arms (each with {', '.join(sorted(ARM_KEYS))})")
+    if not data:
+        raise CorruptCheckpoint(f"{path}: holds no finished arm (rrt-ray writes it only as an arm finishes)")
     return data
 
 
@@ -192,13 +213,16 @@ class RunCheckpoint:
         return dict(self._finished)
 
     def finish_arm(self, arm: str, summary: dict, rows: list[dict], eval_env_steps: int,
-                   restart_events: list[dict], run_wall_s: float = 0.0, divergences: list[dict] = ()) -> None:
+                   restart_events: list[dict], run_wall_s: float = 0.0, divergences: list[dict] = (),
+                   buffer_sha256: str | None = None) -> None:
         """rows: every CSV row the arm wrote (all its phases); run_wall_s: the run's clock when it finished;
-        divergences: the run's warn-mode divergences so far (a resume puts them back in the summary)."""
+        divergences: the run's warn-mode divergences so far (a resume puts them back in the summary);
+        buffer_sha256: the digest of the arm's buffers/<arm>.npz, checked by a resume and by `rrt-ray report`."""
         done = self.finished()
         done[arm] = json.loads(json.dumps({"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
                                            "restart_events": restart_events, "run_wall_s": float(run_wall_s),
-                                           "divergences": list(divergences)}, default=_jsonable))
+                                           "divergences": list(divergences), "buffer_sha256": buffer_sha256},
+                                          default=_jsonable))
         atomic_write(self.dir / "arms.json", _arms_json(done))
         self._finished = done
         self._loops.pop(arm, None)
@@ -262,6 +286,12 @@ def load_resume(cfg, resume: Path) -> Resumed:
 def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
     """Load and check the checkpoint (load_resume), then carry it into run_dir if it lives elsewhere."""
     loaded = load_resume(cfg, resume)
+    # a finished arm's buffer is in the run folder beside the checkpoint (a bare checkpoint folder, as Tune hands
+    # back, leaves it in run_dir); a missing or changed one is refused: its arm would not be rerun to remake it
+    root = resume if (resume / DIR).is_dir() else run_dir
+    for problem in check_buffers(root, loaded.finished) + check_rows(root, cfg.run.arms, loaded.finished):
+        raise ConfigError(f"--resume {str(resume)!r}: {problem}; restore the file, or start the run again with "
+                          f"--overwrite; the folder is left as it was")
     run_dir.mkdir(parents=True, exist_ok=True)
     src = checkpoint_dir(resume)
     dst = run_dir / DIR
@@ -270,6 +300,25 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
     if (resume / "buffers").is_dir() and resume.resolve() != run_dir.resolve():
         shutil.copytree(resume / "buffers", run_dir / "buffers", dirs_exist_ok=True)
     return loaded
+
+
+def check_run_config(run_dir: Path) -> None:
+    """A resume's run folder: its config.yaml says what the sealed checkpoint copy says, or which file is wrong."""
+    from rrt_ray.config import read_yaml
+
+    run_dir = Path(run_dir)
+    path = run_dir / "config.yaml"
+    data = read_yaml(path, "config")
+    try:
+        sealed = read_sealed_yaml(run_dir / DIR / "config.yaml")
+    except CorruptCheckpoint as err:
+        raise CorruptCheckpoint(f"--resume {str(run_dir)!r}: checkpoint file {err}; the folder is left as it was") \
+            from None
+    diff = [k for k in _diff(sealed, data if isinstance(data, dict) else {}) if tuple(k.split(".")) not in _IGNORED]
+    if diff:
+        shown = ", ".join(diff[:4]) + (f" and {len(diff) - 4} more" if len(diff) > 4 else "")
+        raise ConfigError(f"--resume {str(run_dir)!r}: {path} differs from the checkpoint's sealed copy in {shown} "
+                          f"(torn or edited; {DIR}/config.yaml holds the run's config)")
 
 
 def _replace_dir(src: Path, dst: Path) -> None:

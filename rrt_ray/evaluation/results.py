@@ -33,11 +33,15 @@ def new_run_dir(out_dir: str, name: str) -> Path:
 def atomic_write(path: Path, text: str) -> None:
     """Write through a temporary file, flushed to disk, then renamed: a crash leaves the old file or the new."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, an interrupt: no half-written .tmp left beside the file
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 RUN_FILES = ("config.yaml", "evaluations.csv", "summary.json", "summary.md", "checkpoint", "buffers")

@@ -12,6 +12,7 @@ import functools
 import json
 import math
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -57,11 +58,25 @@ def winning_ratio(terminated: np.ndarray, goal_on_termination: bool | None) -> f
     return float(np.mean(terminated))
 
 
-def buffer_stats(npz: Path, env_id: str, goal_on_termination: bool | None) -> dict | None:
+def buffer_stats(npz: Path, env_id: str, goal_on_termination: bool | None, sha256: str | None = None) -> dict | None:
+    """sha256: the digest the arm recorded in its checkpoint (None: none recorded, the file is read as it is)."""
     if not npz.is_file():
+        if sha256 is not None:
+            raise ConfigError(f"report: {npz} is missing (its arm finished and wrote it; checkpoint/arms.json "
+                              f"records its sha256)")
         return None
-    with np.load(npz) as d:
-        obs, terminated = d["obs"], d["terminated"].astype(bool)
+    if sha256 is not None:
+        from rrt_ray.distributed.run_files import file_sha256
+
+        if file_sha256(npz) != sha256:
+            raise ConfigError(f"report: {npz} does not match the sha256 its arm recorded in checkpoint/arms.json "
+                              f"(torn or altered, {npz.stat().st_size} bytes)")
+    try:
+        with np.load(npz, allow_pickle=False) as d:
+            obs, terminated = d["obs"], d["terminated"].astype(bool)
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        raise ConfigError(f"report: {npz} is not a readable buffer ({npz.stat().st_size} bytes; "
+                          f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
     out = {"n": int(len(obs)), "winning_ratio": winning_ratio(terminated, goal_on_termination),
            "counts": None, "coverage": None, "outside": 0}
     plane = STATE_PLANES.get(env_id)
@@ -83,6 +98,10 @@ def load_run(run_dir: Path) -> list[ArmRun]:
     # a field an older run's config.yaml lacks takes today's default, so it does not split the groups
     config = {**_defaults(), **_flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})}
     summary = json.loads((run_dir / "summary.json").read_text())
+    if not isinstance(summary, dict) or not isinstance(summary.get("arms"), dict):
+        raise ConfigError(f"report: {run_dir / 'summary.json'} is not a run summary (a {type(summary).__name__}; "
+                          f"expected a mapping with 'arms', as `rrt-ray run` writes)")
+    recorded = _recorded_buffers(run_dir)
     evals = pd.read_csv(run_dir / "evaluations.csv") if (run_dir / "evaluations.csv").is_file() else pd.DataFrame(
         columns=["arm", "phase", "updates", "env_steps", "eval/return_mean"])
     env = summary.get("env") or config["env.id"]
@@ -99,8 +118,19 @@ def load_run(run_dir: Path) -> list[ArmRun]:
         rows = evals[evals["arm"] == arm]
         runs.append(ArmRun(run_dir, env, arm, int(summary.get("seed", config.get("run.seed", 0))), config,
                            _figures(fig, rows, threshold), rows, threshold,
-                           buffer_stats(run_dir / "buffers" / f"{arm}.npz", env, goal)))
+                           buffer_stats(run_dir / "buffers" / f"{arm}.npz", env, goal, recorded.get(arm))))
     return runs
+
+
+def _recorded_buffers(run_dir: Path) -> dict[str, str]:
+    """Each finished arm's buffer digest, from the run's checkpoint (none when it has no readable one)."""
+    from rrt_ray.distributed.checkpoint import read_arms
+
+    try:
+        arms = read_arms(run_dir / "checkpoint" / "arms.json")
+    except ConfigError:  # a damaged checkpoint matters to a resume; the report reads the run's own files
+        return {}
+    return {arm: e["buffer_sha256"] for arm, e in arms.items() if e.get("buffer_sha256")}
 
 
 @functools.cache
@@ -306,6 +336,8 @@ def main(dir: str | Path, out: str | Path | None = None) -> Path:
                 notes.append(f"diverged: {div['arm']} at update {div['update']} ({div['quantity']}={div['value']}) in "
                              f"`{d}`; " + ("the arm was stopped and is not in the tables" if stopped else
                                            "the arm went on (learner.on_divergence=warn): its figures are in the tables"))
+        except ConfigError:  # a damaged file of a finished run: one line naming it, not a silent gap in the tables
+            raise
         except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as err:
             notes.append(f"skipped `{d}`: {type(err).__name__}: {err}")
     notes += [f"unfinished (evaluations.csv but no summary.json), not in the tables: `{d}`" for d in unfinished]

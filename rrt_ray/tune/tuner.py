@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from rrt_ray.config import build_config
+from rrt_ray.config import ConfigError, build_config
 from rrt_ray.tune.sweep import load_sweep, trial_name, trial_overrides
 
 REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std", "eval/return_min",
@@ -91,6 +91,10 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     name = spec.name or Path(path).stem
     storage = Path(out_dir or spec.out_dir).resolve()
     experiment = storage / name
+    if resume and not (experiment / "tuner.pkl").is_file():  # before Ray starts: nothing there to continue
+        what = "no such folder" if not experiment.is_dir() else "no tuner.pkl there (not a Tune experiment)"
+        raise ConfigError(f"sweep --resume: no earlier sweep {name!r} in {str(storage)!r} ({experiment}: {what}); "
+                          f"start it without --resume (or give the --out it ran with)")
     init_ray()
     probe = build_config(base["base"], base["fixed"])
     fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))

@@ -199,3 +199,26 @@ def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypat
     assert arm["explorer"]["explorer/restarts"] >= 1 and summary["explorer/restarts"] >= 1
     with np.load(tmp_path / "run" / "buffers" / "rrt.npz") as z:
         assert len(z["action"]) == 1400
+
+
+def test_actors_ray_cannot_place_get_a_wait_message_naming_the_resources(ray_local, capsys):
+    """On an existing cluster short of CPUs Ray waits for the actors silently: the pool says what it waits for."""
+    ray = ray_local
+
+    @ray.remote
+    class Probe:
+        def ping(self):
+            return 1
+
+    small = Probe.options(num_cpus=0.5).remote()
+    ray_pool._wait_placed([small.ping.remote()], 0.5, after_s=30.0)
+    assert "waiting for Ray" not in capsys.readouterr().err  # placed: nothing to say
+    big = Probe.options(num_cpus=1000).remote()
+    try:
+        ray_pool._wait_placed([big.ping.remote()], 1000, after_s=1.0)
+        err = capsys.readouterr().err
+        assert "[rrt-ray] waiting for Ray to start 1 of 1 explorer actor(s), each needs {'CPU': 1000} " \
+               "(explorer.cpus_per_actor); the cluster has" in err and "CPUs free" in err, err
+    finally:
+        ray.kill(big)
+        ray.kill(small)

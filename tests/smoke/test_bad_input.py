@@ -81,6 +81,43 @@ def _write(rel: str, content: bytes | str):
     return setup
 
 
+def _write_sealed(path: Path, body: str) -> None:
+    path.write_text(f"{body}# sha256: {hashlib.sha256(body.encode()).hexdigest()}\n")  # sealed, but not YAML
+
+
+def _unseal_yaml(path: Path) -> None:
+    path.write_text(path.read_text().rpartition("# sha256: ")[0])
+
+
+def _unseal_npz(path: Path) -> None:
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k != "__sha256__"}
+    key = next(k for k in arrays if k.startswith("a"))
+    arrays[key] = arrays[key].copy()
+    arrays[key][0] ^= 1  # edited, and no digest left to tell
+    np.savez(path, **arrays)
+
+
+def _unseal_arms(path: Path) -> None:
+    arms = json.loads(path.read_text())["arms"]
+    arms["dqn"]["summary"]["eval_return_mean"] = 499.0  # the summary would report it
+    path.write_text(json.dumps(arms))
+
+
+def _truncate_lines(path: Path) -> None:
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2]))  # still valid YAML, half the config
+
+
+def _only(rel: str, content: str | None = None):
+    """A folder D/<rel> holding one config.yaml: the finished run's own (content None) or a hand-written one."""
+    def beside(r: Path):
+        d = r.parent / rel
+        d.mkdir()
+        (d / "config.yaml").write_text(content if content is not None else (r / "config.yaml").read_text())
+    return beside
+
+
 SWEEP = "base: {base}\narms: [dqn]\n"
 
 
@@ -105,10 +142,39 @@ CASES = {
                                   "arms.json: contents do not match their sha256"),
     "resume-arms-json-wrong-shape": (lambda r: (r / "checkpoint/arms.json").write_text("[1, 2]"),
                                      ["run", "--resume", "R"], "arms.json: not a map of finished arms"),
-    "resume-ckpt-config-garbage": (lambda r: (r / "checkpoint/config.yaml").write_text("run: [unclosed\n"),
+    "resume-ckpt-config-garbage": (lambda r: _write_sealed(r / "checkpoint/config.yaml", "run: [unclosed\n"),
                                    ["run", "--resume", "R"], "checkpoint/config.yaml: not valid YAML"),
     "resume-ckpt-config-tampered": (lambda r: _tamper_sealed_yaml(r / "checkpoint/config.yaml"),
                                     ["run", "--resume", "R"], "config.yaml: contents do not match their sha256"),
+    # seals are mandatory: an unsealed file cannot be told from an edited one
+    "resume-ckpt-config-unsealed": (lambda r: _unseal_yaml(r / "checkpoint/config.yaml"), ["run", "--resume", "R"],
+                                    "checkpoint/config.yaml: no seal line"),
+    "resume-ckpt-config-torn": (lambda r: _truncate(r / "checkpoint/config.yaml", 0.6), ["run", "--resume", "R"],
+                                "checkpoint/config.yaml: no seal line ('# sha256: ...' at its end), so its contents "
+                                "cannot be checked (torn"),
+    "resume-npz-unsealed": (lambda r: _unseal_npz(r / "checkpoint/rrt.npz"), ["run", "--resume", "R"],
+                            "rrt.npz: no __sha256__ entry"),
+    "resume-arms-json-unsealed": (lambda r: _unseal_arms(r / "checkpoint/arms.json"), ["run", "--resume", "R"],
+                                  "arms.json: no sha256 seal"),
+    "resume-arms-json-empty": (lambda r: (r / "checkpoint/arms.json").write_text("{}"), ["run", "--resume", "R"],
+                               "arms.json: no sha256 seal"),
+    # a finished arm's buffer is checked against the sha256 its checkpoint entry recorded
+    "resume-buffer-missing": (lambda r: (r / "buffers/dqn.npz").unlink(), ["run", "--resume", "R"],
+                              "buffers/dqn.npz is missing (the dqn arm finished and wrote it)"),
+    "resume-buffer-truncated": (lambda r: _truncate(r / "buffers/dqn.npz"), ["run", "--resume", "R"],
+                                "buffers/dqn.npz does not match the sha256"),
+    "resume-only-a-config": (_only("only"), ["run", "--resume", "D/only"], "no checkpoint here"),
+    "resume-hand-written-config": (_only("hand", "learner: {lr: 0.01}\n"), ["run", "--resume", "D/hand"],
+                                   "no checkpoint here"),
+    "resume-run-config-truncated": (lambda r: _truncate_lines(r / "config.yaml"), ["run", "--resume", "R"],
+                                    "run/config.yaml differs from the checkpoint's sealed copy in"),
+    # report: a damaged buffer or summary of a finished run is named
+    "report-buffer-truncated": (lambda r: _truncate(r / "buffers/dqn.npz"), ["report", "R"],
+                                "buffers/dqn.npz does not match the sha256 its arm recorded"),
+    "report-buffer-garbage": (lambda r: (shutil.rmtree(r / "checkpoint"), (r / "buffers/dqn.npz").write_bytes(b"PK junk")),
+                              ["report", "R"], "buffers/dqn.npz is not a readable buffer (7 bytes"),
+    "report-summary-a-list": (lambda r: (r / "summary.json").write_text("[1, 2, 3]"), ["report", "R"],
+                              "summary.json is not a run summary (a list"),
     "resume-run-config-garbage": (lambda r: (r / "config.yaml").write_text("learner: {lr: [\n"),
                                   ["run", "--resume", "R"], "config.yaml is not valid YAML"),
     "resume-not-a-run-folder": (_write("empty/.keep", ""), ["run", "--resume", "D/empty"], "no config.yaml there"),
@@ -119,6 +185,8 @@ CASES = {
     "resume-config-differs": (None, ["run", "--resume", "R", "--set", "learner.lr=0.5"],
                               "the config differs from the interrupted run's in learner.lr"),
     # one run per folder
+    "out-empty": (None, ["run", QUICK, "--out", ""], "--out '': give a folder name"),
+    "out-unwritable": (None, ["run", QUICK, *TINY, "--out", "/proc/rrt-ray-no-such/run"], "cannot write in '/proc'"),
     "out-holds-a-run": (None, ["run", QUICK, *TINY, "--out", "R"], "already holds a run"),
     "out-is-a-file": (_write("afile", "x"), ["run", QUICK, "--out", "D/afile"], "is a file, not a folder"),
     "out-under-a-file": (_write("afile", "x"), ["run", QUICK, "--out", "D/afile/run"], "is a file, not a folder"),
@@ -165,6 +233,8 @@ CASES = {
     # config files
     "config-not-utf8": (_write("latin1.yaml", "run: {name: caf\xe9}\n".encode("latin-1")),
                         ["run", "D/latin1.yaml"], "latin1.yaml is not UTF-8 text (byte 0xe9"),
+    "config-duplicate-key": (_write("dup.yaml", "learner:\n  lr: 0.1\n  lr: 0.2\n"), ["run", "D/dup.yaml"],
+                             "dup.yaml is not valid YAML (duplicate key 'lr' at line 3"),
     "config-empty": (_write("empty.yaml", ""), ["run", "D/empty.yaml"], "empty.yaml is empty"),
     "config-bad-yaml": (_write("bad.yaml", "learner: {lr: 1\n"), ["run", "D/bad.yaml"], "bad.yaml is not valid YAML"),
     "config-a-list": (_write("list.yaml", "- 1\n- 2\n"), ["run", "D/list.yaml"], "must hold a mapping of sections"),
@@ -202,6 +272,8 @@ CASES = {
                            "--set learner.lr: is also a grid axis"),
     "sweep-arms-twice": (_write("s.yaml", f"base: {QUICK}\narms: [dqn, dqn]\n"),
                          ["sweep", "D/s.yaml", "--out", "D/sw"], "arms=['dqn', 'dqn']: each at most once"),
+    "sweep-resume-without-a-sweep": (_sweep(""), ["sweep", "D/s.yaml", "--out", "D/sw", "--resume"],
+                                     "sweep --resume: no earlier sweep 's'"),
     "sweep-unknown-key": (_sweep("grdi: {}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"], "grdi: unknown sweep key"),
 }
 
@@ -296,3 +368,36 @@ def test_ctrl_c_is_one_line_with_the_resume_command_and_exit_130(tmp_path):
     assert err.strip().splitlines()[-1] == f"rrt-ray: interrupted; continue with: rrt-ray run --resume {out}"
     again = cli("run", "--resume", out, "--print-config", cwd=tmp_path)  # the command it names is accepted
     assert again.returncode == 0, again.stderr
+
+
+def test_resume_given_the_checkpoint_folder_resumes_its_run_never_a_nested_one(finished_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    sealed = (run / "checkpoint/config.yaml").read_text()
+    proc = cli("run", "--resume", run / "checkpoint", cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert f"resuming its run folder {run}" in proc.stderr
+    assert sorted(p.name for p in (run / "checkpoint").iterdir()) == ["arms.json", "config.yaml", "rrt.npz"]
+    assert (run / "checkpoint/config.yaml").read_text() == sealed  # still the sealed copy
+    assert f"results: {run}\n" in proc.stdout
+
+
+def test_the_first_line_comes_within_10_s_before_the_heavy_work(tmp_path):
+    import select
+    import time
+
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "rrt_ray", "run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]",
+                             "--out", str(out)], cwd=tmp_path, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            text=True)
+    try:
+        ready, _, _ = select.select([proc.stderr], [], [], 10.0)
+        assert ready, "no output within 10 s"
+        first = proc.stderr.readline()
+        assert time.monotonic() - t0 < 10.0
+        assert first == f"[rrt-ray] run cartpole_quick: arms fixed_buffer, results in {out}\n", first
+        assert not (out / "evaluations.csv").exists() or len((out / "evaluations.csv").read_text().splitlines()) <= 1
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)

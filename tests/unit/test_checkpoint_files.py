@@ -40,15 +40,73 @@ def test_sealed_yaml_and_arms_json(tmp_path):
     (tmp_path / "config.yaml").write_text(text.replace("lr: 0.001", "lr: 0.002"))
     with pytest.raises(CorruptCheckpoint, match="sha256"):
         checkpoint.read_sealed_yaml(tmp_path / "config.yaml")
-    (tmp_path / "old.yaml").write_text(cfg.to_yaml())  # an unsealed file from an older run is read as it is
-    assert checkpoint.read_sealed_yaml(tmp_path / "old.yaml") == cfg.to_dict()
+    (tmp_path / "old.yaml").write_text(cfg.to_yaml())  # unsealed: it cannot be told from an edited one
+    with pytest.raises(CorruptCheckpoint, match=r"old.yaml: no seal line .* \(torn, edited, or not written by"):
+        checkpoint.read_sealed_yaml(tmp_path / "old.yaml")
     ck = checkpoint.RunCheckpoint(tmp_path / "run")
-    ck.finish_arm("dqn", {"eval_return_mean": np.float32(9.5)}, [{"updates": 1}], 10, [])
+    ck.finish_arm("dqn", {"eval_return_mean": np.float32(9.5)}, [{"updates": 1}], 10, [], buffer_sha256="ab")
     arms = checkpoint.read_arms(ck.dir / "arms.json")
     assert arms["dqn"]["summary"]["eval_return_mean"] == 9.5 and arms["dqn"]["eval_env_steps"] == 10
-    legacy = ck.dir.parent / "legacy.json"  # the format before the digest: still read
+    assert arms["dqn"]["buffer_sha256"] == "ab"
+    legacy = ck.dir.parent / "legacy.json"  # the format before the digest: refused, it could have been edited
     legacy.write_text(json.dumps(arms))
-    assert checkpoint.read_arms(legacy) == arms
+    with pytest.raises(CorruptCheckpoint, match="legacy.json: no sha256 seal"):
+        checkpoint.read_arms(legacy)
+
+
+def _sealed_arms(arms) -> str:
+    body = json.dumps(arms, sort_keys=True)
+    return json.dumps({"sha256": checkpoint._sha(body), "arms": arms})
+
+
+def _unsealed_npz(path):
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k != "__sha256__"}
+    arrays["a0"] = arrays["a0"].copy()
+    arrays["a0"][0] = 99.0  # edited, and nothing left to tell
+    np.savez(path, **arrays)
+
+
+def _edited_arms_without_sha(path):
+    arms = json.loads(path.read_text())["arms"]
+    arms["dqn"]["summary"]["eval_return_mean"] = 499.0
+    path.write_text(json.dumps(arms))
+
+
+def _torn(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 2 // 3])
+
+
+# a seal is mandatory: each damage is refused by name, and the folder is left as it was
+SEALS = {
+    "config-without-seal": (lambda d: (d / "config.yaml").write_text(
+        (d / "config.yaml").read_text().rpartition("# sha256: ")[0]), "config.yaml: no seal line"),
+    "config-torn": (lambda d: _torn(d / "config.yaml"), "config.yaml: no seal line ('# sha256: ...' at its end), so "
+                                                          "its contents cannot be checked (torn"),
+    "npz-without-sha": (lambda d: _unsealed_npz(d / "rrt.npz"), "rrt.npz: no __sha256__ entry"),
+    "arms-without-sha": (lambda d: _edited_arms_without_sha(d / "arms.json"), "arms.json: no sha256 seal"),
+    "arms-empty-dict": (lambda d: (d / "arms.json").write_text("{}"), "arms.json: no sha256 seal"),
+    "arms-sealed-empty": (lambda d: (d / "arms.json").write_text(_sealed_arms({})), "arms.json: holds no finished arm"),
+    "arms-missing-field": (lambda d: (d / "arms.json").write_text(_sealed_arms({"dqn": {"summary": {}, "rows": []}})),
+                           "arms.json: not a map of finished arms (each with buffer_sha256, divergences"),
+}
+
+
+@pytest.mark.parametrize("case", list(SEALS))
+def test_every_file_must_carry_its_seal(case, tmp_path):
+    cfg = Config()
+    ck = checkpoint.RunCheckpoint(tmp_path)
+    ck.clear(cfg)
+    ck.finish_arm("dqn", {"eval_return_mean": 9.5}, [], 0, [])
+    ck.save_loop("rrt", {"w": np.arange(4, dtype=np.float32)})
+    damage, expected = SEALS[case]
+    damage(ck.dir)
+    before = {p: p.read_bytes() for p in ck.dir.iterdir()}
+    with pytest.raises(CorruptCheckpoint) as err:
+        checkpoint.load_resume(cfg, tmp_path)
+    assert expected in str(err.value) and "\n" not in str(err.value), str(err.value)
+    assert {p: p.read_bytes() for p in ck.dir.iterdir()} == before
 
 
 def test_load_resume_reads_everything_and_writes_nothing(tmp_path):
@@ -83,3 +141,25 @@ def test_a_resume_from_elsewhere_replaces_the_run_folders_checkpoint_whole(tmp_p
     assert {p.name: p.read_bytes() for p in live.dir.iterdir()} == {p.name: p.read_bytes() for p in reported.dir.iterdir()}
     assert checkpoint.load_resume(cfg, tmp_path / "run").loops == {}
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoint"]  # no .incoming/.replaced left
+
+
+def test_a_failed_write_leaves_no_tmp_file(tmp_path, monkeypatch):
+    """A full disk mid-write: the error goes up, the old file stays, and no 0-byte .tmp is left beside it."""
+    import errno
+    import os
+
+    from rrt_ray.evaluation.results import atomic_write
+
+    atomic_write(tmp_path / "arms.json", "old")
+    checkpoint.save_tree(tmp_path / "rrt.npz", {"n": 1})
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError, match="No space left"):
+        atomic_write(tmp_path / "arms.json", "new")
+    with pytest.raises(OSError, match="No space left"):
+        checkpoint.save_tree(tmp_path / "rrt.npz", {"n": 2})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arms.json", "rrt.npz"]
+    assert (tmp_path / "arms.json").read_text() == "old"

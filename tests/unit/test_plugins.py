@@ -265,3 +265,73 @@ def test_reward_shaping_on_an_env_without_it(plugin):
     plugin("chain_shape", adapter_module("chain_shape"))
     msg = one_line_error("chain_shape:Chain-v0", reward_shaping="public_code")
     assert "env.reward_shaping='public_code': not defined for chain_shape:Chain-v0" in msg
+
+
+# -- spaces the Q-network cannot take: one line at config-check time, naming what is supported ---------------
+def hooks_env(name: str, obs_space: str, action_space: str = "gym.spaces.Discrete(2)") -> str:
+    """A restorable hooks-route env with the given spaces (its observations are never read: the check comes first)."""
+    return textwrap.dedent(f'''
+        import gymnasium as gym
+        import numpy as np
+
+
+        class Odd(gym.Env):
+            state_bounds = ((0.0,), (1.0,))
+
+            def __init__(self):
+                self.observation_space = {obs_space}
+                self.action_space = {action_space}
+                self.state = np.zeros(1)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                return self.observation_space.sample(), {{}}
+
+            def step(self, action):
+                return self.observation_space.sample(), 0.0, False, False, {{}}
+
+            def get_state(self):
+                return self.state.copy()
+
+            def set_state(self, state):
+                self.state = np.array(state)
+
+            def observe_state(self, state):
+                return self.observation_space.sample()
+
+
+        gym.register(id="{name}-v0", entry_point=Odd, max_episode_steps=10)
+    ''')
+
+
+SPACES = {
+    "image-box": ("gym.spaces.Box(0, 255, shape=(8, 8, 3), dtype=np.uint8)", "gym.spaces.Discrete(2)",
+                  "observation space Box(8, 8, 3) is not supported"),
+    "dict": ("gym.spaces.Dict({'pos': gym.spaces.Box(0.0, 1.0, shape=(2,))})", "gym.spaces.Discrete(2)",
+             "observation space Dict is not supported"),
+    "tuple": ("gym.spaces.Tuple((gym.spaces.Discrete(3), gym.spaces.Discrete(2)))", "gym.spaces.Discrete(2)",
+              "observation space Tuple is not supported"),
+    "discrete-obs": ("gym.spaces.Discrete(5)", "gym.spaces.Discrete(2)", "observation space Discrete() is not supported"),
+    "box-actions": ("gym.spaces.Box(0.0, 1.0, shape=(2,))", "gym.spaces.Box(-1.0, 1.0, shape=(1,))",
+                    "action space Box(1,) is not supported"),
+}
+
+
+@pytest.mark.parametrize("case", list(SPACES))
+def test_unsupported_spaces_are_one_line_at_config_check(case, plugin):
+    obs, act, expected = SPACES[case]
+    name = f"odd_{case.replace('-', '_')}"
+    plugin(name, hooks_env(name.capitalize(), obs, act))
+    with pytest.raises(ConfigError) as err:
+        build_config({"env": {"id": f"{name}:{name.capitalize()}-v0"}})  # the config check alone
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"env.id='{name}:{name.capitalize()}-v0': "), msg
+    assert expected in msg and "a flat Box observation (shape (n,)) and a Discrete action space" in msg, msg
+
+
+def test_an_adapter_on_image_observations_is_refused_when_built(plugin):
+    source = adapter_module("chain_img").replace("gym.spaces.Box(0.0, 10.0, shape=(1,), dtype=np.float32)",
+                                                 "gym.spaces.Box(0, 255, shape=(8, 8, 3), dtype=np.uint8)")
+    plugin("chain_img", source)
+    msg = one_line_error("chain_img:Chain-v0")  # make_env: the run's memory check builds it before anything is written
+    assert "observation space Box(8, 8, 3) is not supported" in msg and msg.startswith("env.id='chain_img:Chain-v0'")
