@@ -118,7 +118,8 @@ def _value(cfg: Config, dotted: str):
     return node
 
 
-def check_memory(cfg: Config, allow_large: bool = False, available: int | None = None) -> list[Part]:
+def check_memory(cfg: Config, allow_large: bool = False, available: int | None = None,
+                 hint: str = "lower it or pass --allow-large") -> list[Part]:
     """Refuse (one ConfigError line) a run whose estimated peak exceeds the available memory."""
     from rrt_ray.envs import make_env  # builds the env: its spaces give the array widths
 
@@ -136,7 +137,7 @@ def check_memory(cfg: Config, allow_large: bool = False, available: int | None =
     field = max(by_field, key=by_field.get)
     top = max((p for p in parts if p.field == field), key=lambda p: p.bytes)
     raise ConfigError(f"{field}={_value(cfg, field)!r}: the run would need ~{size(total)} ({top.label} "
-                      f"{size(top.bytes)}), {size(available)} available; lower it or pass --allow-large")
+                      f"{size(top.bytes)}), {size(available)} available; {hint}")
 
 
 def usable_cpus() -> int:

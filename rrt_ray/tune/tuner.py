@@ -95,6 +95,11 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
         what = "no such folder" if not experiment.is_dir() else "no tuner.pkl there (not a Tune experiment)"
         raise ConfigError(f"sweep --resume: no earlier sweep {name!r} in {str(storage)!r} ({experiment}: {what}); "
                           f"start it without --resume (or give the --out it ran with)")
+    from rrt_ray.arms.budget import check_memory
+
+    for trial in trials:  # each grid point's sizes, before Ray starts (a sampled search axis keeps the base's)
+        check_memory(build_config(base["base"], {**base["fixed"], **trial_overrides(trial)}),
+                     hint="lower it in the sweep (each trial runs on one machine)")
     init_ray()
     probe = build_config(base["base"], base["fixed"])
     fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))

@@ -274,6 +274,9 @@ CASES = {
                          ["sweep", "D/s.yaml", "--out", "D/sw"], "arms=['dqn', 'dqn']: each at most once"),
     "sweep-resume-without-a-sweep": (_sweep(""), ["sweep", "D/s.yaml", "--out", "D/sw", "--resume"],
                                      "sweep --resume: no earlier sweep 's'"),
+    "sweep-grid-too-large": (_sweep("grid: {baselines.dqn_buffer_capacity: [100, 1000000000000]}\n"),
+                             ["sweep", "D/s.yaml", "--out", "D/sw"],
+                             "baselines.dqn_buffer_capacity=1000000000000: the run would need ~"),
     "sweep-unknown-key": (_sweep("grdi: {}\n"), ["sweep", "D/s.yaml", "--out", "D/sw"], "grdi: unknown sweep key"),
 }
 
