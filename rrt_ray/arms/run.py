@@ -11,6 +11,7 @@ from typing import Callable
 
 import numpy as np
 
+from rrt_ray.arms import budget
 from rrt_ray.arms.context import Context, arm_summary
 from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
@@ -58,14 +59,18 @@ def check_run_dir(run_dir: Path | None, overwrite: bool = False) -> None:
 
 
 def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = None,
-        on_row: Callable[[dict], None] | None = None, overwrite: bool = False) -> tuple[Path, dict]:
+        on_row: Callable[[dict], None] | None = None, overwrite: bool = False,
+        allow_large: bool = False) -> tuple[Path, dict]:
     """Run the configured arms into run_dir, calling on_row(row) after each evaluation.
 
     With `resume` (an interrupted run's folder, or its checkpoint folder), finished arms are taken
     from the checkpoint and an unfinished online loop continues from its last loop boundary; the whole
     checkpoint is read and checked before anything in the folder changes. Without it, a run_dir that
-    already holds a run is refused unless `overwrite` (then that run's files are removed first)."""
+    already holds a run is refused unless `overwrite` (then that run's files are removed first);
+    a run too large for the machine's memory is refused unless `allow_large` (arms/budget.py)."""
     check_runnable(cfg)
+    budget.check_memory(cfg, allow_large)
+    budget.check_actors(cfg)
     loaded = None
     if resume is not None:
         resume = Path(resume)
@@ -77,6 +82,8 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
             clear_run(Path(run_dir))
     run_dir = Path(run_dir) if run_dir else new_run_dir(cfg.run.out_dir, cfg.run.name)
     run_dir.mkdir(parents=True, exist_ok=True)
+    print(f"[rrt-ray] run {cfg.run.name}: arms {', '.join(cfg.run.arms)}, results in {run_dir}"  # before heavy work
+          + (" (resumed)" if resume is not None else ""), file=sys.stderr, flush=True)
     atomic_write(run_dir / "config.yaml", cfg.to_yaml())
     ckpt = checkpoint.RunCheckpoint(run_dir, loaded)
     finished = ckpt.finished() if resume is not None else {}
@@ -129,9 +136,10 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 notes.append(f"{err}; the arm was stopped" + (f", arms not run: {', '.join(left)}" if left else ""))
                 break
             summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
-            _save_buffers(run_dir, {arm: result.extra.get("buffer")})
+            saved = _save_buffers(run_dir, {arm: result.extra.get("buffer")})
             ckpt.finish_arm(arm, summary["arms"][arm], recorder.rows[first_row:], ctx.evaluator.env_steps,
-                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences)
+                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences,
+                            buffer_sha256=saved.get(arm))
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
                   f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
                   file=sys.stderr)
@@ -158,11 +166,14 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
     return run_dir, summary
 
 
-def _save_buffers(run_dir: Path, buffers: dict) -> None:
-    """Each arm's training buffer (observations and actions) for coverage plots."""
+def _save_buffers(run_dir: Path, buffers: dict) -> dict[str, str]:
+    """Each arm's training buffer (observations and actions) for coverage plots; returns each file's sha256."""
     out = run_dir / "buffers"
     out.mkdir(exist_ok=True)  # one file per arm, written as the arm finishes
+    saved = {}
     for arm, t in buffers.items():
         if t is None:
             continue
         np.savez_compressed(out / f"{arm}.npz", **t.as_dict())
+        saved[arm] = checkpoint.file_sha256(out / f"{arm}.npz")  # a resume and `rrt-ray report` check it
+    return saved
