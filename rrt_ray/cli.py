@@ -1,4 +1,4 @@
-"""Command line: `rrt-ray run | sweep | report | configs`, and `rrt-ray --version`."""
+"""Command line: `rrt-ray run | sweep | eval | report | configs`, and `rrt-ray --version`."""
 
 from __future__ import annotations
 
@@ -44,6 +44,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="Tune storage folder (default: the sweep's out_dir, results/sweeps)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted sweep of the same name")
     s.add_argument("--no-report", action="store_true", help="skip writing the report after the sweep")
+    ev = sub.add_parser("eval", help="score a run's saved policy again with its evaluator (and render an episode)")
+    ev.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (it holds policies/ and summary.json)")
+    ev.add_argument("--arm", help="the arm whose policy to score (default: every arm that saved one)")
+    ev.add_argument("--episodes", type=int, help="test episodes (default: the run's eval.episodes)")
+    ev.add_argument("--seed-base", type=int, help="first test seed (default: the run's eval.seed_base)")
+    ev.add_argument("--render", metavar="OUT", help="draw one greedy episode from the first test seed: "
+                                                    "OUT.png (a strip of frames) or OUT.mp4 (needs moviepy)")
+    ev.add_argument("--json", action="store_true", help="print the scores as JSON")
     rep = sub.add_parser("report", help="tables and plots from a run or sweep folder")
     rep.add_argument("dir", help="a run folder or a Tune experiment folder")
     rep.add_argument("--out", help="where to write (default: DIR/report)")
@@ -67,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return {"run": _run, "sweep": _sweep, "report": _report, "configs": _configs}[args.command](args)
+        return {"run": _run, "sweep": _sweep, "eval": _eval, "report": _report, "configs": _configs}[args.command](args)
     except ConfigError as err:
         print(f"rrt-ray: error: {err}", file=sys.stderr)
         raise SystemExit(2)
@@ -170,6 +178,13 @@ def _sweep(args) -> int:
                   f"summaries say where: {', '.join(Path(p).name for p in stopped)}", file=sys.stderr)
         return 1
     return 0
+
+
+def _eval(args) -> int:
+    from rrt_ray.evaluation.policy import eval_run
+
+    return eval_run(Path(args.run_dir), arm=args.arm, episodes=args.episodes, seed_base=args.seed_base,
+                    render_to=args.render, as_json=args.json)
 
 
 def _report(args) -> int:

@@ -2,7 +2,8 @@
 
     Seeds        every random stream of a run, spawned from the one root seed
     ArmResult    an arm's evaluation rows, env steps by phase, updates, wall time, extras
-    Context      config, env facts, seeds, evaluator, recorder, progress bars, a fresh learner
+    Context      config, env facts, seeds, evaluator, recorder, progress bars, a fresh learner, and the
+                 weights of each arm:phase's selected snapshot so far (its policy file)
     merge_stats  one figure per tree statistic over the workers
     arm_summary  an ArmResult as the run summary's entry for its arm
 """
@@ -19,7 +20,7 @@ import torch
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.evaluation.results import Recorder, selection_figures
+from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures
 from rrt_ray.learner import DQNLearner
 
 
@@ -72,6 +73,7 @@ class Context:
         self.q_bounds = q_bounds(self.spec, cfg.learner.gamma, cfg.env.reward_shaping)
         self._warned_q: set[str] = set()
         self.divergences: list[dict] = []  # learner.on_divergence warn: each learner's first divergence, by arm:phase
+        self.kept: dict[str, dict] = {}  # arm:phase -> {"row", "weights"}: the snapshot select_snapshot will pick
 
     def new_learner(self, value_target: str | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
@@ -87,8 +89,10 @@ class Context:
                  metrics: dict | None = None) -> dict:
         row = {"arm": arm, "phase": phase, "updates": learner.updates, "env_steps": env_steps,
                "wall_s": round(time.perf_counter() - t0, 3)}
-        row.update(self.evaluator(learner.get_weights()[1]))
+        weights = learner.get_weights()[1]  # a copy: later updates do not touch it
+        row.update(self.evaluator(weights))
         row.update(metrics or {})
+        self.keep(row, weights)
         key = f"{arm}:{phase}"
         if learner.q_bound_exceeded_at is not None and key not in self._warned_q:
             self._warned_q.add(key)
@@ -101,6 +105,21 @@ class Context:
         if self.recorder is not None:
             self.recorder.log(row)
         return row
+
+    def keep(self, row: dict, weights) -> None:
+        """Hold the weights of the row select_snapshot will pick among this arm:phase's rows (best validation
+        mean, ties the earliest); without validation seeds, the latest. Only a better row replaces them."""
+        key = f"{row['arm']}:{row['phase']}"
+        held = self.kept.get(key)
+        if VAL_KEY not in row or held is None or improves(row, held["row"]):
+            self.kept[key] = {"row": row, "weights": weights}
+
+    def take_kept(self, arm: str, phase: str) -> dict | None:
+        """The arm's kept snapshot of `phase`; every snapshot it kept is let go (its weights are done)."""
+        kept = self.kept.get(f"{arm}:{phase}")
+        for key in [k for k in self.kept if k.split(":", 1)[0] == arm]:
+            del self.kept[key]
+        return kept
 
     def warn_divergence(self, key: str, err) -> None:
         """learner.on_divergence warn: the first divergence of each arm:phase is printed and kept for the summary."""

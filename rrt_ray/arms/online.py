@@ -208,6 +208,7 @@ def _restore(ctx: Context, saved: dict) -> _State:
     if ctx.recorder is not None:  # the resumed run's CSV was cut back to the finished arms
         ckpt.replay_rows(ctx.recorder, s.rows)
     ctx.evaluator.env_steps = saved["eval_env_steps"]
+    ctx.kept.update(saved.get("kept", {}))  # the selected snapshot so far: the policy file comes out the same
     RESTARTS.events[:] = saved["restart_events"]
     print(f"[rrt-ray] {ARM}: resuming the online loop from its checkpoint at update {learner.updates}, "
           f"{len(buffer):,} env steps", file=sys.stderr)

@@ -191,7 +191,8 @@ def _get(d: dict, *keys, default=None):
 
 def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optional[Callable[[dict], None]],
                        evaluator: Evaluator | None = None,
-                       on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> tuple[list[dict], int, int]:
+                       on_divergence: Optional[Callable[[DivergenceError], None]] = None,
+                       keep: Optional[Callable[[dict, dict], None]] = None) -> tuple[list[dict], int, int]:
     """`algo.train()` until the env-step budget or the updates are spent; evaluate at each eval_every mark.
 
     One `algo.train()` is one training_step (`fragment` env steps, then `updates_per_step` updates),
@@ -200,6 +201,7 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
     RLlib's TD loss and mean Q of each training_step are checked as our learner checks its own
     (`learner.divergence`): with learner.on_divergence stop a divergence raises DivergenceError (the arm
     ends there), with warn the first one goes to `on_divergence` and training goes on.
+    keep(row, weights): each row with the weights it scored, in our layout (Context.keep: the policy file).
     """
     evaluator = evaluator or Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation)
     rllib_eval = algo.config.evaluation_interval == NEVER
@@ -211,7 +213,8 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
     def evaluate(updates: int, env_steps: int) -> None:
         row = {"arm": arm, "phase": "train", "updates": updates, "env_steps": env_steps,
                "wall_s": round(time.perf_counter() - t0, 3)}
-        row.update(evaluator(learner_weights(algo)))
+        weights = learner_weights(algo)
+        row.update(evaluator(weights))
         if rllib_eval:
             value = _get(algo.evaluate(), "env_runners", "episode_return_mean")
             if value is not None and np.isfinite(value):
@@ -219,6 +222,8 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
         if updates:
             row.update(latest)
         rows.append(row)
+        if keep is not None:
+            keep(row, weights)
         if on_eval is not None:
             on_eval(row)
 
@@ -256,7 +261,8 @@ def train_and_evaluate(algo, cfg: Config, plan: Plan, arm: str, on_eval: Optiona
 
 def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None, *,
                   rllib_eval_episodes: int = 0, evaluator: Evaluator | None = None,
-                  on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> ArmResult:
+                  on_divergence: Optional[Callable[[DivergenceError], None]] = None,
+                  keep: Optional[Callable[[dict, dict], None]] = None) -> ArmResult:
     """Arm `rllib_dqn`: RLlib's DQN with our dqn arm's settings and initial weights, our evaluator.
 
     rllib_eval_episodes > 0 also runs RLlib's own greedy evaluation each iteration (reported as
@@ -273,7 +279,8 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
         seed_replay(algo, cfg)
         map_err = q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim)
         checked = {k: v for k, v in field_mapping(cfg, algo.config).items() if v[0] != v[1]}
-        rows, env_steps, updates = train_and_evaluate(algo, cfg, plan, "rllib_dqn", on_eval, evaluator, on_divergence)
+        rows, env_steps, updates = train_and_evaluate(algo, cfg, plan, "rllib_dqn", on_eval, evaluator, on_divergence,
+                                                      keep)
         map_err = max(map_err, q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim))
         buffer = replay_contents(algo.local_replay_buffer)
     finally:
@@ -301,4 +308,5 @@ def not_replicated(cfg: Config) -> list[str]:
 def run_arm(ctx) -> ArmResult:
     """`registry.ARMS`-style entry: a `context.Context` in, rows logged to its recorder and evaluator."""
     return run_rllib_dqn(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder is not None else None,
-                         evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_dqn:train", err))
+                         evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_dqn:train", err),
+                         keep=ctx.keep)

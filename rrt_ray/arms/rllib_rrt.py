@@ -165,14 +165,15 @@ def build_rllib_rrt(cfg: Config, *, rllib_eval_episodes: int = 0):
 
 
 def run_rllib_rrt(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None, *,
-                  rllib_eval_episodes: int = 0, evaluator=None, on_divergence=None) -> ArmResult:
+                  rllib_eval_episodes: int = 0, evaluator=None, on_divergence=None, keep=None) -> ArmResult:
     """Arm `rllib_rrt`: RLlib's DQN, fed by the forest, scored by our evaluator."""
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     plan = rrt_plan(cfg)
     algo = build_rllib_rrt(cfg, rllib_eval_episodes=rllib_eval_episodes)
     try:
-        rows, env_steps, updates = rb.train_and_evaluate(algo, cfg, plan, "rllib_rrt", on_eval, evaluator, on_divergence)
+        rows, env_steps, updates = rb.train_and_evaluate(algo, cfg, plan, "rllib_rrt", on_eval, evaluator,
+                                                         on_divergence, keep)
         runner = algo.env_runner
         obs_dim = make_env(cfg.env).obs_dim
         map_err = rw.q_mapping_error(algo.get_module(rw.MODULE_ID), rw.learner_weights(algo), cfg, obs_dim)
@@ -192,4 +193,5 @@ def run_rllib_rrt(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
 def run_arm(ctx) -> ArmResult:
     """`registry.ARMS`-style entry: a `context.Context` in, rows logged to its recorder and evaluator."""
     return run_rllib_rrt(ctx.cfg, on_eval=ctx.recorder.log if ctx.recorder is not None else None,
-                         evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_rrt:train", err))
+                         evaluator=ctx.evaluator, on_divergence=lambda err: ctx.warn_divergence("rllib_rrt:train", err),
+                         keep=ctx.keep)

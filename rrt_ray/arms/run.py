@@ -109,6 +109,7 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
         for arm in cfg.run.arms:
             if arm in finished:  # resumed: this arm finished before the interruption
                 summary["arms"][arm] = finished[arm]["summary"]
+                ckpt.restore_policy(summary["arms"][arm].get("policy_path"))  # the same file the arm wrote
                 checkpoint.replay_rows(recorder, finished[arm]["rows"])
                 ctx.divergences[:] = finished[arm]["divergences"]
                 ctx.evaluator.env_steps = finished[arm]["eval_env_steps"]
@@ -125,9 +126,11 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
                 notes.append(f"{err}; the arm was stopped" + (f", arms not run: {', '.join(left)}" if left else ""))
                 break
             summary["arms"][arm] = arm_summary(result, ctx.spec.solved_threshold)
+            summary["arms"][arm].update(_save_policy(run_dir, ctx, arm, result))
             _save_buffers(run_dir, {arm: result.extra.get("buffer")})
             ckpt.finish_arm(arm, summary["arms"][arm], recorder.rows[first_row:], ctx.evaluator.env_steps,
-                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences)
+                            RESTARTS.events, run_wall_s=time.perf_counter() - t0, divergences=ctx.divergences,
+                            policy=summary["arms"][arm]["policy_path"])
             print(f"[rrt-ray] {arm}: eval {summary['arms'][arm]['eval_return_mean']:.1f} ± "
                   f"{summary['arms'][arm]['eval_return_std']:.1f}, env steps {summary['arms'][arm]['env_steps']:,}",
                   file=sys.stderr)
@@ -152,6 +155,25 @@ def run(cfg: Config, run_dir: Path | None = None, resume: Path | str | None = No
     if diverged is not None:
         raise diverged  # after the summary: everything already written stays, and says so
     return run_dir, summary
+
+
+def _save_policy(run_dir: Path, ctx: Context, arm: str, result) -> dict:
+    """The arm's selected snapshot (best validation mean; without validation seeds, its final one) as
+    RUN/policies/<arm>.npz; the summary's policy_path is relative to the run folder."""
+    from rrt_ray.evaluation.policy import DIR, mlp_q_file
+    from rrt_ray.learner.network import input_affine
+
+    phase = result.rows[-1]["phase"] if result.rows else None
+    kept = ctx.take_kept(arm, phase)
+    if kept is None:  # an arm whose rows did not pass through Context.evaluate or Context.keep
+        return {"policy_path": None, "policy_selection": "none: the arm's weights did not reach the evaluator here"}
+    selection = "validation" if ctx.cfg.eval.validation_episodes else "final (eval.validation_episodes 0)"
+    affine = (input_affine(*ctx.obs_bounds, ctx.obs_dim) if ctx.cfg.network.input_norm == "obs_bounds"
+              and not arm.startswith("rllib") else None)
+    rel = Path(DIR) / f"{arm}.npz"
+    mlp_q_file(run_dir / rel, weights=kept["weights"], cfg=ctx.cfg, obs_dim=ctx.obs_dim, n_actions=ctx.n_actions,
+               arm=arm, row=kept["row"], selection=selection, input_affine=affine)
+    return {"policy_path": rel.as_posix(), "policy_selection": selection}
 
 
 def _save_buffers(run_dir: Path, buffers: dict) -> None:

@@ -3,6 +3,7 @@
     config.yaml   the run's config (a resume must match it); its last line is `# sha256: <digest of the rest>`
     arms.json     every finished arm: its summary entry and evaluation rows (a resumed run skips it), as
                   {"sha256": <digest of the canonical JSON of "arms">, "arms": {...}}
+    policies/     each finished arm's policy file, as RUN/policies/ holds it (a resume puts it back there)
     <arm>.npz     the online loop at its last loop boundary: learner (torch.save bytes, read back with
                   weights_only=True), buffer, minibatch RNG, last published weights, each explorer's
                   forest and RNG, counters, rows. Arrays are npz entries; the rest is one JSON entry;
@@ -28,6 +29,7 @@ import numpy as np
 
 from rrt_ray.config import ConfigError
 from rrt_ray.distributed.collect import RESTARTS
+from rrt_ray.evaluation.policy import PolicyError, read_policy
 from rrt_ray.evaluation.results import atomic_write
 
 DIR = "checkpoint"
@@ -192,9 +194,13 @@ class RunCheckpoint:
         return dict(self._finished)
 
     def finish_arm(self, arm: str, summary: dict, rows: list[dict], eval_env_steps: int,
-                   restart_events: list[dict], run_wall_s: float = 0.0, divergences: list[dict] = ()) -> None:
+                   restart_events: list[dict], run_wall_s: float = 0.0, divergences: list[dict] = (),
+                   policy: str | None = None) -> None:
         """rows: every CSV row the arm wrote (all its phases); run_wall_s: the run's clock when it finished;
-        divergences: the run's warn-mode divergences so far (a resume puts them back in the summary)."""
+        divergences: the run's warn-mode divergences so far (a resume puts them back in the summary);
+        policy: the arm's policy file, relative to the run folder (kept here before arms.json names the arm)."""
+        if policy is not None:
+            _copy_file(self.dir.parent / policy, self.dir / policy)
         done = self.finished()
         done[arm] = json.loads(json.dumps({"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
                                            "restart_events": restart_events, "run_wall_s": float(run_wall_s),
@@ -206,12 +212,25 @@ class RunCheckpoint:
         if loop.exists():
             loop.unlink()  # the arm is done: its loop state is no longer needed
 
+    def restore_policy(self, policy: str | None) -> None:
+        """A finished arm's policy file back into the run folder (a resume into another folder, or a
+        Tune retry that starts from the checkpoint alone, ends with the same files)."""
+        if policy is not None:
+            _copy_file(self.dir / policy, self.dir.parent / policy)
+
     def save_loop(self, arm: str, tree) -> None:
         save_tree(self.dir / f"{arm}.npz", tree)
 
     def load_loop(self, arm: str):
         """The arm's loop state as the resume loaded it (None on a fresh run or when it has none)."""
         return self._loops.get(arm)
+
+
+def _copy_file(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
 
 
 def _jsonable(x):
@@ -250,6 +269,12 @@ def load_resume(cfg, resume: Path) -> Resumed:
         saved = read_sealed_yaml(saved_path)
         finished = read_arms(src / "arms.json")
         loops = {p.stem: load_tree(p) for p in sorted(src.glob("*.npz"))}
+        for arm, done in finished.items():  # a finished arm's policy must come back whole
+            if done["summary"].get("policy_path"):
+                try:
+                    read_policy(src / done["summary"]["policy_path"])
+                except PolicyError as err:
+                    raise CorruptCheckpoint(str(err).replace("policy ", "", 1)) from None
     except CorruptCheckpoint as err:
         raise CorruptCheckpoint(f"--resume {str(resume)!r}: checkpoint file {err}; the folder is left as it was") from None
     diff = [k for k in _diff(saved, cfg.to_dict()) if tuple(k.split(".")) not in _IGNORED]
@@ -320,6 +345,7 @@ def save_online(ctx, arm: str, *, learner, buffer, rng, published, pool, receive
         "rows": rows,
         "eval_env_steps": int(ctx.evaluator.env_steps),
         "wall_s": time.perf_counter() - t0,
+        "kept": {k: v for k, v in ctx.kept.items() if k.split(":", 1)[0] == arm},  # its policy so far
     })
 
 

@@ -56,7 +56,10 @@ class Evaluator:
         self.env_steps = 0  # evaluation steps: reported, never counted as training samples
 
     def __call__(self, weights: Weights) -> dict[str, float]:
-        q = NumpyQ(weights, self.activation)
+        return self.score(NumpyQ(weights, self.activation))
+
+    def score(self, q) -> dict[str, float]:
+        """Any obs -> Q values callable (a saved policy of any kind): the greedy action is its argmax."""
         with blas_pinned():  # numpy's BLAS at one thread; a learner in this process keeps torch's threads
             both, steps = greedy_returns(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
             paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])

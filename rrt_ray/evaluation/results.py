@@ -40,7 +40,7 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-RUN_FILES = ("config.yaml", "evaluations.csv", "summary.json", "summary.md", "checkpoint", "buffers")
+RUN_FILES = ("config.yaml", "evaluations.csv", "summary.json", "summary.md", "checkpoint", "buffers", "policies")
 """what a run writes into its folder: a folder holding any of them holds a run"""
 
 
@@ -89,12 +89,18 @@ def _val(row: dict) -> float | None:
     return None if v is None or math.isnan(float(v)) else float(v)
 
 
+def improves(row: dict, best: dict | None) -> bool:
+    """The selection rule: a validation mean above the best so far (ties keep the earliest)."""
+    v = _val(row)
+    return v is not None and (best is None or v > _val(best))
+
+
 def select_snapshot(rows: list[dict]) -> dict | None:
-    """The evaluation row with the highest validation mean (ties: the earliest); None without validation."""
+    """The evaluation row with the highest validation mean (ties: the earliest); None without validation.
+    Context.keep holds the weights of the same row, by the same rule, as the rows come."""
     best = None
     for row in rows:
-        v = _val(row)
-        if v is not None and (best is None or v > _val(best)):
+        if improves(row, best):
             best = row
     return best
 

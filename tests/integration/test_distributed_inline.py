@@ -103,6 +103,11 @@ def test_resume_inline_gives_the_uninterrupted_buffer(tmp_path, capsys):
     strip = lambda lines: [",".join(c for i, c in enumerate(l.split(",")) if i != 4) for l in lines]  # noqa: E731
     assert strip(csv_full) == strip(csv_cut)  # same rows, once each (wall_s column aside)
     assert not (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()  # the arm finished
+    # the selected snapshot so far travelled in the loop's checkpoint: the same policy file comes out
+    with np.load(tmp_path / "full" / "policies" / "rrt.npz") as a, np.load(tmp_path / "cut" / "policies" / "rrt.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
 def test_resume_refuses_a_different_config(tmp_path):

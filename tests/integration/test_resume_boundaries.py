@@ -3,8 +3,8 @@
 The reference is one uninterrupted 3-arm run (paper mode, inline, every stream seeded). Each case cuts a copy
 of it short at a boundary, either in-process (an exception raised from the evaluation that opens the next
 phase: as if the process died right there) or as a real CLI process sent SIGKILL, SIGINT or SIGTERM once the
-boundary has been passed, then resumes it with `rrt-ray run --resume`. evaluations.csv, summary.json and the
-buffers must match the reference, wall times apart.
+boundary has been passed, then resumes it with `rrt-ray run --resume`. evaluations.csv, summary.json, the
+buffers and the policy files must match the reference, wall times apart.
 """
 
 from __future__ import annotations
@@ -66,9 +66,9 @@ def read_summary(run_dir: Path) -> dict:
     return strip(json.loads((run_dir / "summary.json").read_text()))
 
 
-def read_buffers(run_dir: Path) -> dict:
+def read_buffers(run_dir: Path, folder: str = "buffers") -> dict:
     out = {}
-    for path in sorted((run_dir / "buffers").glob("*.npz")):
+    for path in sorted((run_dir / folder).glob("*.npz")):
         with np.load(path, allow_pickle=False) as z:
             out[path.stem] = {k: z[k] for k in z.files}
     return out
@@ -77,11 +77,13 @@ def read_buffers(run_dir: Path) -> dict:
 def assert_same_run(reference: Path, resumed: Path) -> None:
     assert read_csv(resumed) == read_csv(reference)
     assert read_summary(resumed) == read_summary(reference)
-    ref, got = read_buffers(reference), read_buffers(resumed)
-    assert sorted(got) == sorted(ref)
-    for arm in ref:
-        for key in ref[arm]:
-            np.testing.assert_array_equal(ref[arm][key], got[arm][key], err_msg=f"{arm}.{key}")
+    for folder in ("buffers", "policies"):
+        ref, got = read_buffers(reference, folder), read_buffers(resumed, folder)
+        assert sorted(got) == sorted(ref) == ["dqn", "fixed_buffer", "rrt"]
+        for arm in ref:
+            assert sorted(got[arm]) == sorted(ref[arm])
+            for key in ref[arm]:
+                np.testing.assert_array_equal(ref[arm][key], got[arm][key], err_msg=f"{folder}/{arm}.{key}")
     summary = json.loads((resumed / "summary.json").read_text())
     # the run's clock goes on across a resume: never less than the time its arms took
     assert summary["wall_s"] >= sum(a["wall_s"] for a in summary["arms"].values()) - 0.05
