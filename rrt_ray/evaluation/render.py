@@ -125,11 +125,12 @@ def _video(env, policy, seed: int, out: Path) -> tuple[float, int]:
     from gymnasium.wrappers import RecordVideo
 
     with tempfile.TemporaryDirectory() as tmp:
-        rec = RecordVideo(env, video_folder=tmp, name_prefix="episode", episode_trigger=lambda i: i == 0,
+        folder = Path(tmp) / "video"  # a new folder: RecordVideo warns when it reuses one
+        rec = RecordVideo(env, video_folder=str(folder), name_prefix="episode", episode_trigger=lambda i: i == 0,
                           disable_logger=True)
         _, total, steps = _episode(rec, policy, seed, keep_frames=False)
         rec.close()  # writes the file
-        made = sorted(Path(tmp).glob("*.mp4"))
+        made = sorted(folder.glob("*.mp4"))
         if not made:
             raise ConfigError(f"--render={str(out)!r}: RecordVideo wrote no video")
         shutil.move(str(made[0]), out)

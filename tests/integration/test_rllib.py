@@ -215,3 +215,16 @@ def test_shaped_env_gives_rllib_our_training_reward():
         state = res.state
         np.testing.assert_allclose(obs, res.obs)
         assert reward == pytest.approx(res.reward) and (term, trunc) == (res.terminated, res.truncated)
+
+
+def test_rllib_dqn_in_the_harness_saves_a_policy_that_scores_the_same(ray_local, tmp_path):
+    """Its weights reach our evaluator in our layout, so its selected snapshot is a policy file like ours."""
+    from rrt_ray.arms.run import run
+    from rrt_ray.evaluation import policy as pol
+
+    run_dir, summary = run(build_config({**TINY, "run": {"arms": ["rllib_dqn"], "progress": False}}), tmp_path / "run")
+    entry = summary["arms"]["rllib_dqn"]
+    assert entry["policy_path"] == "policies/rllib_dqn.npz" and entry["policy_selection"] == "validation"
+    p = pol.load_policy(run_dir)
+    assert p.arm == "rllib_dqn" and p.header["selected"]["updates"] == entry["selected_updates"]
+    assert pol.score_policy(pol.run_config(run_dir), p)["eval/return_mean"] == entry["selected_eval_mean"]

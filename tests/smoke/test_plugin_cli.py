@@ -23,12 +23,19 @@ def rrt_ray(*args, pythonpath: str | None, cwd):
 
 def test_rooms_by_module_id_inline(tmp_path):
     out = tmp_path / "run"
-    proc = rrt_ray("run", str(ROOMS), *TINY, "--out", str(out), pythonpath=str(ROOT / "examples"), cwd=tmp_path)
+    path = os.pathsep.join([str(ROOT / "examples"), str(ROOT)])  # this checkout's rrt_ray, whatever is installed
+    proc = rrt_ray("run", str(ROOMS), *TINY, "--out", str(out), pythonpath=path, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "rooms_env:Rooms-v0" and set(summary["arms"]) == {"rrt", "fixed_buffer", "dqn"}
     assert summary["arms"]["rrt"]["env_steps_by_phase"] == {"tree": 100}  # classic RRT: no guide pool
     assert "| rrt |" in proc.stdout
+    # its policies score again the same, and an env with no rgb_array render says so in one line
+    ev = rrt_ray("eval", str(out), "--arm", "rrt", pythonpath=path, cwd=tmp_path)
+    assert ev.returncode == 0 and "reproduced exactly" in ev.stdout, ev.stderr[-3000:]
+    drawn = rrt_ray("eval", str(out), "--render", str(tmp_path / "x.png"), pythonpath=path, cwd=tmp_path)
+    assert drawn.returncode == 2 and drawn.stderr.count("\n") == 1 and "has no rgb_array render mode" in drawn.stderr
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_a_module_not_on_the_path_is_one_line(tmp_path):
