@@ -234,9 +234,9 @@ def eval_run(run_dir: Path, *, arm: str | None = None, episodes: int | None = No
 
     At the run's own seeds the score must equal the summary's figure for that snapshot, bit for bit
     (selected_eval_mean; eval_return_mean when the final snapshot was saved): exit 1 if it does not."""
-    for name, value in (("--episodes", episodes), ("--seed-base", seed_base)):
-        if value is not None and value < (1 if name == "--episodes" else 0):
-            raise PolicyError(f"{name}={value}: must be >= {1 if name == '--episodes' else 0}")
+    for name, value, least in (("--episodes", episodes, 1), ("--seed-base", seed_base, 0)):
+        if value is not None and value < least:
+            raise PolicyError(f"{name}={value}: must be >= {least}")
     if render_to is not None:
         from rrt_ray.evaluation.render import check_render, check_render_target
 

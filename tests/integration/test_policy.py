@@ -157,3 +157,16 @@ def test_an_online_loop_resumed_after_its_selected_snapshot_keeps_it(tmp_path):
     _, resumed = run(cfg, None, resume=tmp_path / "cut")
     assert resumed["arms"]["rrt"]["selected_updates"] == 250
     assert_same_policies(tmp_path / "full", tmp_path / "cut")
+
+
+def test_eval_says_differs_and_exits_1_when_the_summary_disagrees(tiny_run, tmp_path, capsys):
+    run_dir, _ = tiny_run
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    summary = json.loads((copy / "summary.json").read_text())
+    summary["arms"]["dqn"]["selected_eval_mean"] += 0.5
+    (copy / "summary.json").write_text(json.dumps(summary))
+    assert pol.eval_run(copy, arm="dqn") == 1
+    assert "summary selected_eval_mean DIFFERS" in capsys.readouterr().out
+    assert pol.eval_run(run_dir, arm="dqn") == 0
+    assert "summary selected_eval_mean reproduced exactly" in capsys.readouterr().out

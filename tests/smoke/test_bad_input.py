@@ -234,6 +234,7 @@ def test_overwrite_replaces_an_earlier_run(finished_run, tmp_path):
     rows = (run / "evaluations.csv").read_text().strip().splitlines()[1:]
     assert rows and all(r.startswith("fixed_buffer,") for r in rows)  # no rows of the earlier run left
     assert not (run / "buffers" / "dqn.npz").exists() and not (run / "checkpoint" / "rrt.npz").exists()
+    assert sorted(p.name for p in (run / "policies").iterdir()) == ["fixed_buffer.npz"]  # none of the earlier run's
     assert (run / "notes.txt").read_text() == "mine"  # only the run's own files are replaced
 
 
