@@ -47,8 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="score a run's saved policy again with its evaluator (and render an episode)")
     ev.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (it holds policies/ and summary.json)")
     ev.add_argument("--arm", help="the arm whose policy to score (default: every arm that saved one)")
-    ev.add_argument("--episodes", type=int, help="test episodes (default: the run's eval.episodes)")
-    ev.add_argument("--seed-base", type=int, help="first test seed (default: the run's eval.seed_base)")
+    ev.add_argument("--episodes", type=int, metavar="N", help="test episodes (default: the run's eval.episodes)")
+    ev.add_argument("--seed-base", type=int, metavar="S", help="first test seed (default: the run's eval.seed_base)")
     ev.add_argument("--render", metavar="OUT", help="draw one greedy episode from the first test seed: "
                                                     "OUT.png (a strip of frames) or OUT.mp4 (needs moviepy)")
     ev.add_argument("--json", action="store_true", help="print the scores as JSON")

@@ -174,8 +174,9 @@ def run_policies(run_dir: Path) -> tuple[dict, dict[str, Path]]:
         raise PolicyError(f"RUN_DIR={str(run_dir)!r}: summary.json is unreadable ({type(err).__name__})") from None
     found = {arm: run_dir / a["policy_path"] for arm, a in summary.get("arms", {}).items() if a.get("policy_path")}
     if not found:
-        raise PolicyError(f"RUN_DIR={str(run_dir)!r}: no arm saved a policy (a run from before policies were "
-                          f"saved, or one whose arms all stopped early)")
+        why = ("the run stopped on a divergence before any arm finished" if summary.get("status") == "diverged"
+               else "a run from before policies were saved")
+        raise PolicyError(f"RUN_DIR={str(run_dir)!r}: no arm saved a policy ({why}; see its summary.json)")
     return summary, found
 
 

@@ -45,8 +45,8 @@ def check_render(env_id: str, out: Path) -> str:
 def _render_env(env_id: str):
     import gymnasium as gym
 
-    from rrt_ray.envs import make_env
     from rrt_ray.config import EnvConfig
+    from rrt_ray.envs import make_env
 
     # pygame.init() (the classic envs' renderer) opens a sound card and a display: rgb_array needs neither
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")

@@ -95,6 +95,11 @@ def test_trial_killed_twice_resumes_from_its_tune_checkpoint_with_the_same_total
     got = summary["arms"]["rrt"]
     for key in ("env_steps", "env_steps_by_phase", "updates"):
         assert got[key] == want[key], key
+    # the policy file of the twice-resumed trial is the snapshot its summary selected
+    from rrt_ray.evaluation.policy import read_policy
+
+    kept = read_policy(trial / "run" / got["policy_path"]).header["selected"]
+    assert (kept["updates"], kept["test_mean"]) == (got["selected_updates"], got["selected_eval_mean"])
 
 
 @pytest.mark.ray
