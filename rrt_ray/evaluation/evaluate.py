@@ -70,7 +70,7 @@ class Evaluator:
         return self.score(NumpyQ(weights, self.activation))
 
     def score(self, q) -> dict[str, float]:
-        """Scores any policy given as obs -> action values (a network, or a forest policy); greedy in them."""
+        """Any obs -> Q values callable (a saved policy of any kind): the greedy action is its argmax."""
         with blas_pinned():  # numpy's BLAS at one thread; a learner in this process keeps torch's threads
             both, steps, ended = greedy_episodes(self.env, q, self.seeds + self.val_seeds)  # one lockstep batch
             paper, paper_steps = greedy_returns(self.train_env, q, [self.paper_seed])

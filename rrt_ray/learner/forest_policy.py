@@ -1,9 +1,10 @@
 """A policy over the forest itself (episodic-control style): the graph's Q at the observation's vertex.
 
 obs -> Q values, as the evaluator and explorers expect of a network: at an observation whose merge cell (or
-nearest vertex, within `radius` in normalised L-inf units) the forest holds, the graph values of that vertex;
-elsewhere the network's Q (it generalises where the forest is thin). Built from lower-bound values, so an
-untried action never outranks a path the forest holds.
+nearest vertex, within `radius` in normalised L-inf units) the forest holds and that knows a path better than
+the lowest return, the graph values of that vertex; elsewhere the network's Q (it generalises where the
+forest is thin). Built from lower-bound values, so an untried action never outranks a path the forest holds.
+`arrays()` / `from_arrays()` carry it whole in a policy file (kind `forest`).
 """
 
 from __future__ import annotations
@@ -20,23 +21,35 @@ class ForestQ:
                  radius: float | None = None, floor: float | None = None):
         """floor: the lower bound the values were filled with; a vertex whose every action sits at it knows
         no path anywhere better, and there the network acts instead."""
-        self.graph, self.q_table, self.network = graph, np.asarray(q_table, np.float32), network
-        best = self.q_table.max(axis=1)
-        self.knows = best > floor + 1e-6 * max(1.0, abs(floor)) if floor is not None and network is not None else (
-            np.ones(len(best), bool))
-        # a query within one cell of a vertex (half a step for exact merging of continuous states) uses it
-        self.radius = (graph.resolution if graph.resolution > 0 else 0.0) if radius is None else float(radius)
-        self.z = ((graph.vertex_obs - graph.low) / graph.span).astype(np.float32)
+        self._setup(low=graph.low, span=graph.span, resolution=graph.resolution, vertex_obs=graph.vertex_obs,
+                    keys=_vertex_keys(graph), q_table=q_table, network=network,
+                    radius=(graph.resolution if graph.resolution > 0 else 0.0) if radius is None else float(radius),
+                    floor=floor)
+
+    def _setup(self, *, low, span, resolution, vertex_obs, keys, q_table, network, radius, floor):
+        self.low, self.span, self.resolution = np.asarray(low, np.float64), np.asarray(span, np.float64), float(resolution)
+        self.vertex_obs, self.vertex_keys = np.asarray(vertex_obs, np.float32), np.asarray(keys)
+        self.q_table, self.network, self.radius = np.asarray(q_table, np.float32), network, float(radius)
+        self.floor = None if floor is None else float(floor)
+        self._lookup = {k.tobytes(): i for i, k in enumerate(self.vertex_keys)}
+        best = self.q_table.max(axis=1) if len(self.q_table) else np.zeros(0, np.float32)
+        self.knows = (best > self.floor + 1e-6 * max(1.0, abs(self.floor))) if (
+            self.floor is not None and network is not None) else np.ones(len(best), bool)
+        self.z = ((self.vertex_obs - self.low) / self.span).astype(np.float32)
         self.z_sq = (self.z.astype(np.float64) ** 2).sum(axis=1).astype(np.float32)
         self.hits = 0
         self.queries = 0
 
+    def _keys(self, x: np.ndarray) -> np.ndarray:
+        z = (np.asarray(x, np.float64) - self.low) / self.span
+        return np.floor(z / self.resolution).astype(np.int64) if self.resolution > 0 else np.ascontiguousarray(z)
+
     def vertices(self, obs: np.ndarray) -> np.ndarray:
         """The vertex each observation uses (-1: none near enough)."""
-        v = self.graph.vertex_of(obs)
+        v = np.array([self._lookup.get(k.tobytes(), -1) for k in self._keys(obs)], np.int64)
         miss = np.flatnonzero(v < 0)
         if len(miss) and self.radius > 0 and len(self.z):
-            q = ((np.asarray(obs[miss], np.float64) - self.graph.low) / self.graph.span).astype(np.float32)
+            q = ((np.asarray(obs[miss], np.float64) - self.low) / self.span).astype(np.float32)
             d2 = (q ** 2).sum(axis=1, keepdims=True) + self.z_sq[None, :] - 2.0 * (q @ self.z.T)
             near = d2.argmin(axis=1)
             close = np.abs(self.z[near] - q).max(axis=1) <= self.radius
@@ -56,3 +69,29 @@ class ForestQ:
         self.hits += int(hit.sum())
         self.queries += len(obs)
         return out
+
+    # -- a policy file's arrays ------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"forest.low": self.low, "forest.span": self.span, "forest.vertex_obs": self.vertex_obs,
+                "forest.vertex_keys": self.vertex_keys, "forest.q_table": self.q_table,
+                "forest.scalars": np.array([self.resolution, self.radius,
+                                            np.nan if self.floor is None else self.floor], np.float64)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], network) -> "ForestQ":
+        self = cls.__new__(cls)
+        resolution, radius, floor = (float(x) for x in arrays["forest.scalars"])
+        self._setup(low=arrays["forest.low"], span=arrays["forest.span"], resolution=resolution,
+                    vertex_obs=arrays["forest.vertex_obs"], keys=arrays["forest.vertex_keys"],
+                    q_table=arrays["forest.q_table"], network=network, radius=radius,
+                    floor=None if np.isnan(floor) else floor)
+        return self
+
+
+def _vertex_keys(graph: ForestGraph) -> np.ndarray:
+    """Each vertex's merge key, as the graph made it (from its float64 observation)."""
+    keys = np.empty((graph.n_vertices,) + graph.keys(graph.vertex_obs[:1]).shape[1:],
+                    graph.keys(graph.vertex_obs[:1]).dtype) if graph.n_vertices else np.zeros((0, len(graph.low)))
+    for k, i in graph._key_lookup.items():
+        keys[i] = np.frombuffer(k, keys.dtype)
+    return keys
