@@ -6,7 +6,7 @@
 run:
   name: acrobot_best
   seed: 0
-  arms: [rrt, dqn, rllib_dqn]
+  arms: [rrt, dqn, rllib_dqn, sb3_dqn]
 env:
   id: Acrobot-v1
 network:

@@ -7,7 +7,7 @@
 run:
   name: cartpole_best
   seed: 0
-  arms: [rrt, dqn, rllib_dqn]
+  arms: [rrt, dqn, rllib_dqn, sb3_dqn]
 env:
   id: CartPole-v1
 network:

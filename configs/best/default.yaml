@@ -12,7 +12,7 @@
 run:
   name: default
   seed: 0
-  arms: [rrt, dqn]
+  arms: [rrt, dqn, sb3_dqn]
   env_steps: 20000
 env:
   id: Acrobot-v1

@@ -7,7 +7,7 @@
 run:
   name: mountaincar_best
   seed: 0
-  arms: [rrt, dqn, rllib_dqn]
+  arms: [rrt, dqn, rllib_dqn, sb3_dqn]
 env:
   id: MountainCar-v0
 network:

@@ -223,6 +223,9 @@ class RunCheckpoint:
         policy: the arm's policy file, relative to the run folder (kept here before arms.json names the arm)."""
         if policy is not None:
             _copy_file(self.dir.parent / policy, self.dir / policy)
+        buffer = self.dir.parent / "buffers" / f"{arm}.npz"
+        if buffer_sha256 is not None and buffer.is_file():  # a copy travels with the checkpoint (a Tune retry)
+            _copy_file(buffer, self.dir / "buffers" / f"{arm}.npz")
         done = self.finished()
         done[arm] = json.loads(json.dumps({"summary": summary, "rows": rows, "eval_env_steps": eval_env_steps,
                                            "restart_events": restart_events, "run_wall_s": float(run_wall_s),
@@ -313,7 +316,8 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
     # a finished arm's buffer is in the run folder beside the checkpoint (a bare checkpoint folder, as Tune hands
     # back, leaves it in run_dir); a missing or changed one is refused: its arm would not be rerun to remake it
     root = resume if (resume / DIR).is_dir() else run_dir
-    for problem in check_buffers(root, loaded.finished) + check_rows(root, cfg.run.arms, loaded.finished):
+    src = checkpoint_dir(resume)
+    for problem in check_buffers(root, loaded.finished, fallback=src) + check_rows(root, cfg.run.arms, loaded.finished):
         raise ConfigError(f"--resume {str(resume)!r}: {problem}; restore the file, or start the run again with "
                           f"--overwrite; the folder is left as it was")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -323,6 +327,10 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
         _replace_dir(src, dst)
     if (resume / "buffers").is_dir() and resume.resolve() != run_dir.resolve():
         shutil.copytree(resume / "buffers", run_dir / "buffers", dirs_exist_ok=True)
+    for arm in loaded.finished:  # a bare checkpoint: its own copies of the finished arms' buffers
+        kept = dst / "buffers" / f"{arm}.npz"
+        if kept.is_file() and not (run_dir / "buffers" / f"{arm}.npz").is_file():
+            _copy_file(kept, run_dir / "buffers" / f"{arm}.npz")
     return loaded
 
 

@@ -20,12 +20,15 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def check_buffers(run_dir: Path, finished: dict) -> list[str]:
-    """One line for each finished arm whose buffers/<arm>.npz is missing or is not the file its arm wrote."""
+def check_buffers(run_dir: Path, finished: dict, fallback: Path | None = None) -> list[str]:
+    """One line for each finished arm whose buffers/<arm>.npz is missing or is not the file its arm wrote;
+    `fallback` (the checkpoint's own copies) stands in for a file the run folder lacks."""
     problems = []
     for arm, entry in finished.items():
         want = entry.get("buffer_sha256")
         path = Path(run_dir) / "buffers" / f"{arm}.npz"
+        if not path.is_file() and fallback is not None and (Path(fallback) / "buffers" / f"{arm}.npz").is_file():
+            path = Path(fallback) / "buffers" / f"{arm}.npz"
         if want is None:
             continue
         if not path.is_file():
