@@ -30,7 +30,7 @@ import numpy as np
 from rrt_ray.config import ConfigError
 from rrt_ray.distributed.collect import RESTARTS
 from rrt_ray.distributed.run_files import check_buffers, check_rows, file_sha256  # noqa: F401 (re-exported)
-from rrt_ray.evaluation.policy import PolicyError, read_policy
+from rrt_ray.evaluation.policy import PolicyError, digest_arrays, read_policy
 from rrt_ray.evaluation.results import atomic_write
 
 DIR = "checkpoint"
@@ -76,18 +76,9 @@ def unpack(npz) -> object:
     return walk(json.loads(npz[_META].tobytes().decode()))
 
 
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for key in sorted(k for k in arrays if k != _SHA):
-        a = np.ascontiguousarray(arrays[key])
-        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def save_tree(path: Path, tree) -> None:
     arrays = pack(tree)
-    arrays[_SHA] = np.frombuffer(_digest(arrays).encode(), np.uint8)
+    arrays[_SHA] = np.frombuffer(digest_arrays(arrays).encode(), np.uint8)
     tmp = path.with_name(path.name + ".tmp")
     try:
         with open(tmp, "wb") as fh:
@@ -118,7 +109,7 @@ def load_tree(path: Path):
     if _SHA not in arrays:  # seals are not optional: an unsealed file cannot be told from an edited one
         raise CorruptCheckpoint(f"{path}: no {_SHA} entry, so its contents cannot be checked (torn, edited, or "
                                 f"not written by rrt-ray)")
-    if arrays[_SHA].tobytes().decode(errors="replace") != _digest(arrays):
+    if arrays[_SHA].tobytes().decode(errors="replace") != digest_arrays(arrays):
         raise CorruptCheckpoint(f"{path}: contents do not match their sha256 (torn or altered)")
     try:
         return unpack(arrays)

@@ -92,7 +92,8 @@ class Policy:
         return int(actions[0]) if obs.ndim == 1 else actions.astype(np.int64)
 
 
-def _digest(entries: dict[str, np.ndarray]) -> str:
+def digest_arrays(entries: dict[str, np.ndarray]) -> str:
+    """sha256 over every entry but the digest's own (name, dtype, shape, bytes): policy files and checkpoints."""
     h = hashlib.sha256()
     for key in sorted(k for k in entries if k != _SHA):
         a = np.ascontiguousarray(entries[key])
@@ -110,7 +111,7 @@ def save_policy(path: Path, *, kind: str, arrays: dict[str, np.ndarray], header:
     if any(a.dtype == object for a in entries.values()):
         raise TypeError("policy: object arrays would need pickle")
     entries[_HEADER] = np.frombuffer(json.dumps(head).encode(), np.uint8)
-    entries[_SHA] = np.frombuffer(_digest(entries).encode(), np.uint8)
+    entries[_SHA] = np.frombuffer(digest_arrays(entries).encode(), np.uint8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -135,7 +136,7 @@ def read_policy(path: Path) -> Policy:
         raise PolicyError(f"policy {str(path)!r}: not a readable policy file ({type(err).__name__})") from None
     if header.get("format") != FORMAT or _SHA not in entries:
         raise PolicyError(f"policy {str(path)!r}: not an {FORMAT} file")
-    if entries[_SHA].tobytes().decode(errors="replace") != _digest(entries):
+    if entries[_SHA].tobytes().decode(errors="replace") != digest_arrays(entries):
         raise PolicyError(f"policy {str(path)!r}: contents do not match their sha256 (torn or altered)")
     if header.get("version", 0) > VERSION:
         raise PolicyError(f"policy {str(path)!r}: format version {header['version']} (this rrt-ray reads "
