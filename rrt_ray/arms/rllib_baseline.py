@@ -288,7 +288,7 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
         map_err = q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim)
         checked = {k: v for k, v in field_mapping(cfg, algo.config).items() if v[0] != v[1]}
         rows, env_steps, updates = train_and_evaluate(algo, cfg, plan, "rllib_dqn", on_eval, evaluator, on_divergence,
-                                                      keep)
+                                                      keep=keep)
         map_err = max(map_err, q_mapping_error(algo.get_module(MODULE_ID), learner_weights(algo), cfg, probe.obs_dim))
         buffer = replay_contents(algo.local_replay_buffer)
     finally:

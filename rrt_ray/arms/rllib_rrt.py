@@ -173,7 +173,7 @@ def run_rllib_rrt(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
     algo = build_rllib_rrt(cfg, rllib_eval_episodes=rllib_eval_episodes)
     try:
         rows, env_steps, updates = rb.train_and_evaluate(algo, cfg, plan, "rllib_rrt", on_eval, evaluator,
-                                                         on_divergence, keep)
+                                                         on_divergence, keep=keep)
         runner = algo.env_runner
         obs_dim = make_env(cfg.env).obs_dim
         map_err = rw.q_mapping_error(algo.get_module(rw.MODULE_ID), rw.learner_weights(algo), cfg, obs_dim)

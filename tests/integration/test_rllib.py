@@ -276,7 +276,9 @@ def test_rllib_dqn_in_the_harness_saves_a_policy_that_scores_the_same(ray_local,
     from rrt_ray.arms.run import run
     from rrt_ray.evaluation import policy as pol
 
-    run_dir, summary = run(build_config({**TINY, "run": {"arms": ["rllib_dqn"], "progress": False}}), tmp_path / "run")
+    # rllib_settings ours: our network layout (the tuned example's dueling fold is scored but not saved)
+    run_dir, summary = run(build_config({**TINY, "run": {"arms": ["rllib_dqn"], "progress": False},
+                                         "baselines": {"rllib_settings": "ours"}}), tmp_path / "run")
     entry = summary["arms"]["rllib_dqn"]
     assert entry["policy_path"] == "policies/rllib_dqn.npz" and entry["policy_selection"] == "validation"
     p = pol.load_policy(run_dir)
