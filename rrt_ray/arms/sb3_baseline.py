@@ -187,6 +187,8 @@ def _standard_env(env_id: str):
     """The env SB3 trains on: Gymnasium's own for the classic envs (as RL Zoo runs them); any other env through
     its adapter (AdapterEnv: Gymnasium's rewards, termination and time limit, and the observation our
     evaluator scores the q_net on, e.g. MiniGrid fully observed instead of its partial dict view)."""
+    import gymnasium as gym
+
     if env_id in GYMNASIUM_AS_IS:
         return gym.make(env_id)
     from rrt_ray.envs.gym_env import AdapterEnv
