@@ -30,8 +30,8 @@ def check_runnable(cfg: Config) -> None:
             raise ConfigError(
                 f"baselines.dqn_learning_starts={b.dqn_learning_starts}: must be below the dqn arm's env steps ({total})")
     if "sb3_dqn" in cfg.run.arms and importlib.util.find_spec("stable_baselines3") is None:
-        raise ConfigError(f"run.arms={cfg.run.arms!r}: sb3_dqn needs Stable-Baselines3, an optional extra: "
-                          'pip install -e ".[sb3]"')
+        raise ConfigError(f"run.arms={cfg.run.arms!r}: sb3_dqn needs Stable-Baselines3: "
+                          'pip install "stable-baselines3>=2.3" (a core dependency of rrt-ray: the install is incomplete)')
     if cfg.env.reward_shaping == "public_code" and cfg.env.id == "CartPole-v1":
         raise ConfigError("env.reward_shaping='public_code': the public code shapes only Acrobot-v1 and MountainCar-v0")
 

@@ -8,7 +8,7 @@
 SB3 finishes a whole `train_freq` block before it checks the budget (CartPole, train_freq 256, would run
 to 5,120 of 5,000 steps); the callback returning False at the budget keeps the count exact. It stops only
 inside a block: a budget on a block boundary is reached by `learn()` itself, after that block's updates.
-This module alone imports stable_baselines3 (an optional extra: `pip install -e ".[sb3]"`).
+This module alone imports stable_baselines3 (a core dependency, imported only when the arm runs).
 """
 
 from __future__ import annotations

@@ -135,8 +135,8 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> tup
     except ValidationError as err:
         raise ConfigError(_format_error_sweep(err)) from None
     if "sb3_dqn" in sweep.arms and importlib.util.find_spec("stable_baselines3") is None:
-        raise ConfigError(f"arms={sweep.arms!r}: sb3_dqn needs Stable-Baselines3, an optional extra: "
-                          'pip install -e ".[sb3]"')
+        raise ConfigError(f"arms={sweep.arms!r}: sb3_dqn needs Stable-Baselines3: "
+                          'pip install "stable-baselines3>=2.3" (a core dependency of rrt-ray: the install is incomplete)')
     base_path = resolve_base(path, sweep.base)
     base = read_yaml(base_path, "base")
     if base is None:

@@ -12,7 +12,7 @@ from rrt_ray.tune.tuner import REPORT_KEYS, sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 ALL_ARMS = ["rrt", "rrt_online", "fixed_buffer", "dqn", "rllib_dqn", "rllib_rrt"]
-if importlib.util.find_spec("stable_baselines3") is not None:  # the optional extra sb3 (installed by `make test`)
+if importlib.util.find_spec("stable_baselines3") is not None:  # a core dependency; skipped only in a broken install
     ALL_ARMS.append("sb3_dqn")
 
 

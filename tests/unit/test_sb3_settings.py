@@ -57,7 +57,7 @@ def test_missing_package_is_one_config_error(monkeypatch):
     real = run_mod.importlib.util.find_spec
     monkeypatch.setattr(run_mod.importlib.util, "find_spec",
                         lambda name, *a: None if name == "stable_baselines3" else real(name, *a))
-    with pytest.raises(ConfigError, match=r'sb3_dqn needs Stable-Baselines3.*pip install -e "\.\[sb3\]"'):
+    with pytest.raises(ConfigError, match=r'sb3_dqn needs Stable-Baselines3.*pip install "stable-baselines3>=2.3"'):
         run_mod.check_runnable(build_config({"run": {"arms": ["dqn", "sb3_dqn"]}}))
 
 
