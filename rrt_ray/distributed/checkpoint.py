@@ -306,9 +306,11 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
     loaded = load_resume(cfg, resume)
     # a finished arm's buffer is in the run folder beside the checkpoint (a bare checkpoint folder, as Tune hands
     # back, leaves it in run_dir); a missing or changed one is refused: its arm would not be rerun to remake it
-    root = resume if (resume / DIR).is_dir() else run_dir
+    bare = not (resume / DIR).is_dir()  # a checkpoint folder alone: its own buffer copies stand in
+    root = run_dir if bare else resume
     src = checkpoint_dir(resume)
-    for problem in check_buffers(root, loaded.finished, fallback=src) + check_rows(root, cfg.run.arms, loaded.finished):
+    for problem in check_buffers(root, loaded.finished, fallback=src if bare else None) + check_rows(
+            root, cfg.run.arms, loaded.finished):
         raise ConfigError(f"--resume {str(resume)!r}: {problem}; restore the file, or start the run again with "
                           f"--overwrite; the folder is left as it was")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -318,7 +320,7 @@ def prepare_resume(cfg, resume: Path, run_dir: Path) -> Resumed:
         _replace_dir(src, dst)
     if (resume / "buffers").is_dir() and resume.resolve() != run_dir.resolve():
         shutil.copytree(resume / "buffers", run_dir / "buffers", dirs_exist_ok=True)
-    for arm in loaded.finished:  # a bare checkpoint: its own copies of the finished arms' buffers
+    for arm in loaded.finished if bare else ():  # a bare checkpoint: its own copies of the finished arms' buffers
         kept = dst / "buffers" / f"{arm}.npz"
         if kept.is_file() and not (run_dir / "buffers" / f"{arm}.npz").is_file():
             _copy_file(kept, run_dir / "buffers" / f"{arm}.npz")

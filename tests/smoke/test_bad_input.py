@@ -381,7 +381,7 @@ def test_resume_given_the_checkpoint_folder_resumes_its_run_never_a_nested_one(f
     proc = cli("run", "--resume", run / "checkpoint", cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert f"resuming its run folder {run}" in proc.stderr
-    assert sorted(p.name for p in (run / "checkpoint").iterdir()) == ["arms.json", "config.yaml", "rrt.npz"]
+    assert sorted(p.name for p in (run / "checkpoint").iterdir()) == ["arms.json", "buffers", "config.yaml", "policies", "rrt.npz"]
     assert (run / "checkpoint/config.yaml").read_text() == sealed  # still the sealed copy
     assert f"results: {run}\n" in proc.stdout
 
