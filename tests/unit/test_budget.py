@@ -44,7 +44,10 @@ def test_allow_large_and_a_run_that_fits_pass():
 
 
 def test_more_actors_than_cpus_is_refused_only_for_a_local_instance(monkeypatch):
+    import sys
+
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.delitem(sys.modules, "ray", raising=False)  # as in a fresh process: an earlier test's Ray is not ours
     cpus = budget.usable_cpus()
     budget.check_actors(build_config({"explorer": {"num_actors": cpus}}))
     with pytest.raises(ConfigError, match=rf"explorer.num_actors={cpus + 1}: .* the {cpus} this process may use"):
