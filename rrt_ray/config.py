@@ -497,7 +497,7 @@ def read_yaml(path: str | Path, what: str) -> Any:
     except OSError as err:
         raise ConfigError(f"{what}: {path} cannot be read ({err.strerror or err})") from None
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # a yaml.SafeLoader subclass: no object tags
     except yaml.YAMLError as err:
         where = getattr(err, "problem_mark", None)
         at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
