@@ -169,6 +169,11 @@ class TreeConfig(_Section):
     expand: Literal["one", "all"] = "one"
     """one = each rollout step tries one untried action (the paper); all = every untried action of the node,
     each from the restored state and counted as an env step (counterfactual actions for the learner)"""
+    revisits: Literal["expand", "skip"] = "expand"
+    """a child whose exact hidden state the forest already holds: expand = a node like any other (the paper);
+    skip = kept as a transition, never expanded, and its rollout ends there (a graph search's closed set: in a
+    discrete env every rollout then reaches new states, and once every node is exhausted the forest resets a
+    fresh root, so the roots follow the budget). No effect where states never repeat exactly"""
     tie_break: Literal["random", "lowest_index"] = "random"
     """equal best scores: a uniform pick, or the oldest node (argmax alone; grows the forest oldest-node-first)"""
     score_dtype: Literal["float32", "float64"] = "float32"

@@ -3,7 +3,8 @@
 # run.env_steps is one budget for every arm, every phase counted; the sizes that scale with it (tree.n_samples,
 # the baselines' env steps, learner.updates, learner.eval_every) are derived by the rule --print-config shows.
 # The tree: classic RRT (euclidean_state, no guide, so every env step is the tree's), every untried action of
-# each expanded node tried (expand: all), K = 5. The learner: offline double DQN on inputs scaled by the
+# each expanded node tried (expand: all), K = 5; a state the forest already holds is not expanded again
+# (revisits: skip; in a grid world the forest then exhausts a layout and resets into new ones). The learner: offline double DQN on inputs scaled by the
 # observation bounds, with graph-value targets: the forest merged into a graph, value iteration over its
 # edges with untried actions at the lowest return the rewards allow, max with TD (optimality tightening),
 # plus a margin loss on the forest's goal paths. Each evaluation also scores the forest policy (the graph's
@@ -37,6 +38,7 @@ tree:
   metric: euclidean_state
   target: uniform_state
   expand: all
+  revisits: skip
 eval:
   episodes: 100
   validation_episodes: 50

@@ -4,6 +4,7 @@
         target  <- a random state (or a point on the softmax simplex), embedded
         nearest <- argmax over valid nodes of similarity(feature(node), target), ties broken at random
         for K steps: take an untried action ~ softmax(Q/tau), add the child, stop at the episode's end
+                     (tree.revisits = skip: also at a state the forest already held)
                      (tree.expand = all: also try every other untried action from the same restored
                       state, each a counted env step, then go on from the sampled action's child)
 """
@@ -40,7 +41,8 @@ class Explorer:
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
                              capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
                              score_dtype=tree_cfg.score_dtype,
-                             id_base=id_base(seed), search=tree_cfg.search)
+                             id_base=id_base(seed), search=tree_cfg.search,
+                             skip_revisits=tree_cfg.revisits == "skip")
         self._box = (self.low.copy(), self.high.copy(), 0)  # reachable_box targets: (lo, hi, nodes seen)
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
@@ -245,7 +247,7 @@ class Explorer:
                     continue
                 rollout[0] = child
                 rollout[1] -= 1
-                if res.terminated or res.truncated:
+                if res.terminated or res.truncated or forest.revisit[child]:
                     rollout[1] = 0
             made += len(results)
             active[:] = [r for r in active if r[1] > 0]  # unfinished rollouts resume on the next grow()
@@ -284,7 +286,7 @@ class Explorer:
         feats = self._features(q, probs, res.state)
         children = forest.add_children(nodes_a, actions_a, res.state, res.obs, res.reward, res.terminated,
                                        res.truncated, probs, feats, self.version)
-        done = (res.terminated | res.truncated).tolist()
+        done = (res.terminated | res.truncated | forest.revisit[children]).tolist()
         for rollout, child, end in zip(movers, children.tolist(), done):
             if rollout is not None:
                 rollout[0] = child

@@ -2,7 +2,8 @@
 
 Node i holds a hidden env state; every non-root node is exactly one transition
 (parent[i] --action[i]--> i), so transitions are contiguous in node order. A node is *valid*
-(may be chosen as nearest) while it is not terminal/truncated and has an untried action.
+(may be chosen as nearest) while it is not terminal/truncated, has an untried action and, with
+`skip_revisits`, holds a state no earlier node held (`revisit[i]`).
 """
 
 from __future__ import annotations
@@ -15,12 +16,13 @@ from rrt_ray.types import Transitions
 
 SEARCHES = ("exact", "kdtree")
 _GROWN = ("state", "obs", "probs", "key", "parent", "action", "reward", "terminated", "truncated",
-          "elapsed", "depth", "tried", "version", "root")
+          "elapsed", "depth", "tried", "version", "root", "revisit")
 
 
 class Forest:
     def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024,
-                 score_dtype: str = "float32", id_base: int = 0, search: str = "exact"):
+                 score_dtype: str = "float32", id_base: int = 0, search: str = "exact",
+                 skip_revisits: bool = False):
         if metric not in guidance.METRICS:
             raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(guidance.METRICS)}")
         if search not in SEARCHES:
@@ -46,6 +48,8 @@ class Forest:
         self.tried = np.zeros((cap, n_actions), bool)
         self.version = np.zeros(cap, np.int32)
         self.root = np.zeros(cap, np.int32)
+        self.revisit = np.zeros(cap, bool)  # the node's state was already in the forest when it was added
+        self._known: set[bytes] | None = set() if skip_revisits else None  # states held, as bytes (skip_revisits)
         self.n_nodes = 0
         self.n_roots = 0
         self._query = np.zeros(self.feat_dim + 1, self.key.dtype)
@@ -110,7 +114,22 @@ class Forest:
         self.version[i] = version
         self.n_roots += 1
         self._set_key(i, feature)
+        self._mark_revisits(np.array([i]))
         return i
+
+    def _mark_revisits(self, idx: np.ndarray) -> None:
+        """skip_revisits: flag and invalidate the new nodes whose state an earlier node (or an earlier one of
+        these) already holds."""
+        if self._known is None:
+            return
+        rows = np.ascontiguousarray(self.state[idx] + 0.0)  # -0.0 is 0.0
+        for i, row in zip(idx.tolist(), rows):
+            b = row.tobytes()
+            if b in self._known:
+                self.revisit[i] = True
+                self._invalidate(i)
+            else:
+                self._known.add(b)
 
     def add_child(self, parent: int, action: int, state, obs, reward: float, terminated: bool,
                   truncated: bool, probs, feature, version: int) -> int:
@@ -131,6 +150,7 @@ class Forest:
             self._invalidate(i)
         else:
             self._set_key(i, feature)
+        self._mark_revisits(np.array([i]))
         tried = self.tried[parent]
         tried[action] = True
         if tried.all():
@@ -161,6 +181,7 @@ class Forest:
         key[ended] = 0.0
         key[ended, -1] = -guidance.INVALID_BIAS
         self.key[idx] = key
+        self._mark_revisits(idx)
         self.tried[parents, actions] = True
         full = parents[self.tried[parents].all(axis=1)]
         self.key[full] = 0.0
@@ -171,7 +192,7 @@ class Forest:
     def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         stop = self.n_nodes if stop is None else stop
         s = slice(start, stop)
-        return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1))
+        return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1) | self.revisit[s])
 
     def hide(self, nodes) -> None:
         """Make valid nodes lose every exact-scan search until `unhide` (the lockstep path's rollouts in
@@ -324,9 +345,12 @@ class Forest:
             self.n_nodes = self.capacity
             self._reserve()
         for name in _GROWN:
-            getattr(self, name)[:n] = d[name]
+            if name in d or name != "revisit":  # checkpoints from before skip_revisits have no revisit flags
+                getattr(self, name)[:n] = d[name]
         self.n_nodes, self.n_roots = n, int(d["n_roots"])
         self._distinct, self._distinct_upto = np.zeros(0, self._row), 0
+        if self._known is not None:
+            self._known = {row.tobytes() for row in np.ascontiguousarray(self.state[:n] + 0.0)}
         if "search_counts" in d:
             self.searches, self.tied_searches, self.tie_size_sum = (int(v) for v in d["search_counts"])
         if self.index is not None:

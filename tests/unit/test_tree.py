@@ -319,3 +319,28 @@ def test_a_small_time_limit_truncates_as_gymnasium_does():
         if path:
             np.testing.assert_allclose(ref.unwrapped.state, f.state[i], rtol=1e-6, atol=1e-6)
             assert (terminated, truncated) == (bool(f.terminated[i]), bool(f.truncated[i])), f"node {i}, depth {depth[i]}"
+
+
+@pytest.mark.parametrize("rollout_batch,search", [(1, "exact"), (8, "exact"), (8, "kdtree")])
+def test_skip_revisits_expands_each_state_once_and_resets_roots_when_exhausted(rollout_batch, search):
+    """tree.revisits = skip on a grid (SparseKeyDoor: 270 reachable states): a node whose state an earlier node
+    holds is flagged, never expanded and never valid; every other node's state is new; once the grid is exhausted
+    the forest resets fresh roots; a checkpoint restores the flags and the set of known states."""
+    common = dict(metric="euclidean_state", expand="all", n_samples=4000, rollout_batch=rollout_batch, search=search)
+    ex = make_explorer("SparseKeyDoor-v0", revisits="skip", **common)
+    ex.grow(4000)
+    f, n = ex.forest, ex.forest.n_nodes
+    fresh = ~f.revisit[:n]
+    assert len(np.unique(f.state[:n][fresh], axis=0)) == fresh.sum() == f.distinct_states()
+    grown = f.revisit[:n] & (f.parent[:n] >= 0)  # a fresh root may repeat a state: it is still expanded
+    assert not np.isin(np.flatnonzero(grown), f.parent[:n]).any()  # a revisit child has no children
+    assert not (f.valid_mask() & f.revisit[:n]).any()
+    assert ex.extra_roots >= 1 and f.distinct_states() >= 250  # the grid is (nearly) exhausted
+    plain = make_explorer("SparseKeyDoor-v0", **common)
+    plain.grow(4000)
+    assert plain.forest.distinct_states() < f.distinct_states() and not plain.forest.revisit[:n].any()
+    twin = make_explorer("SparseKeyDoor-v0", revisits="skip", **common)
+    twin.set_state(ex.get_state())
+    ex.grow(500), twin.grow(500)
+    np.testing.assert_array_equal(twin.forest.revisit[: twin.forest.n_nodes], ex.forest.revisit[: ex.forest.n_nodes])
+    np.testing.assert_array_equal(twin.forest.state[: twin.forest.n_nodes], ex.forest.state[: ex.forest.n_nodes])
