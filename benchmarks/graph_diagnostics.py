@@ -81,7 +81,7 @@ def main() -> None:
     low = lower_bound(ctx, data, gamma)
     backup = graph.backup(fill=low)
     vi_s = time.perf_counter() - t0
-    policy = ForestQ(graph, backup.q, network=None)
+    policy = ForestQ(graph, backup.q, network=None, floor=low)
     scores = ctx.evaluator.score(policy)
     out = {"config": args.config, "set": args.overrides, "transitions": len(data), "vertices": graph.n_vertices,
            "resolution": graph.resolution, "sweeps": backup.sweeps, "converged": backup.converged,

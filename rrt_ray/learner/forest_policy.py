@@ -1,9 +1,9 @@
 """A policy over the forest itself (episodic-control style): the graph's Q at the observation's vertex.
 
-obs -> Q values, as the evaluator and explorers expect of a network: at an observation whose merge cell (or
-nearest vertex, within `radius` in normalised L-inf units) the forest holds and that knows a path better than
-the lowest return, the graph values of that vertex; elsewhere the network's Q (it generalises where the
-forest is thin). Built from lower-bound values, so an untried action never outranks a path the forest holds.
+obs -> Q values, as the evaluator and explorers expect of a network: the graph values of the observation's
+merge cell where the forest holds it and it knows a path better than the lowest return; else those of the
+nearest vertex that knows one, within `radius` in normalised L-inf units (a cell of unexpanded leaves knows
+nothing: its neighbour does); elsewhere the network's Q (it generalises where the forest is thin). Built from lower-bound values, so an untried action never outranks a path the forest holds.
 `arrays()` / `from_arrays()` carry it whole in a policy file (kind `forest`).
 """
 
@@ -34,8 +34,9 @@ class ForestQ:
         self._lookup = {k.tobytes(): i for i, k in enumerate(self.vertex_keys)}
         best = self.q_table.max(axis=1) if len(self.q_table) else np.zeros(0, np.float32)
         self.knows = (best > self.floor + 1e-6 * max(1.0, abs(self.floor))) if (
-            self.floor is not None and network is not None) else np.ones(len(best), bool)
-        self.z = ((self.vertex_obs - self.low) / self.span).astype(np.float32)
+            self.floor is not None) else np.ones(len(best), bool)
+        self._knowing = np.flatnonzero(self.knows)  # the vertices a nearest lookup may land on
+        self.z = ((self.vertex_obs[self._knowing] - self.low) / self.span).astype(np.float32)
         self.z_sq = (self.z.astype(np.float64) ** 2).sum(axis=1).astype(np.float32)
         self.hits = 0
         self.queries = 0
@@ -45,15 +46,16 @@ class ForestQ:
         return np.floor(z / self.resolution).astype(np.int64) if self.resolution > 0 else np.ascontiguousarray(z)
 
     def vertices(self, obs: np.ndarray) -> np.ndarray:
-        """The vertex each observation uses (-1: none near enough)."""
+        """The vertex each observation uses (-1: none that knows a path is near enough)."""
         v = np.array([self._lookup.get(k.tobytes(), -1) for k in self._keys(obs)], np.int64)
+        v[v >= 0] = np.where(self.knows[v[v >= 0]], v[v >= 0], -1)
         miss = np.flatnonzero(v < 0)
         if len(miss) and self.radius > 0 and len(self.z):
             q = ((np.asarray(obs[miss], np.float64) - self.low) / self.span).astype(np.float32)
             d2 = (q ** 2).sum(axis=1, keepdims=True) + self.z_sq[None, :] - 2.0 * (q @ self.z.T)
             near = d2.argmin(axis=1)
             close = np.abs(self.z[near] - q).max(axis=1) <= self.radius
-            v[miss[close]] = near[close]
+            v[miss[close]] = self._knowing[near[close]]
         return v
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -64,7 +66,6 @@ class ForestQ:
             out = np.zeros((len(obs), self.q_table.shape[1]), np.float32)
         v = self.vertices(obs)
         hit = v >= 0
-        hit[hit] = self.knows[v[hit]]
         out[hit] = self.q_table[v[hit]]
         self.hits += int(hit.sum())
         self.queries += len(obs)
