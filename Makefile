@@ -1,5 +1,6 @@
 # Two entry points, each doing its own set-up on a fresh clone:
-#   make demo   -> the quick CartPole protocol (three arms), results under results/
+#   make demo   -> the best recipe vs the paper's quick protocol vs dqn on CartPole (configs/demo.yaml):
+#                  one table, its first line says which arm won; run folders under results/
 #   make test   -> the test suite (slow tests skipped; `make test-slow` runs them)
 PY      ?= python3
 VENV    := .venv
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/rrt-ray run configs/cartpole_quick.yaml
+	$(BIN)/rrt-ray demo configs/demo.yaml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
@@ -28,4 +29,8 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/tree_growth.py
 
-.PHONY: install demo test test-slow bench
+# the generated field reference in docs/configuration.md (rrt-ray explain --markdown)
+docs-config: $(STAMP)
+	$(BIN)/python -m rrt_ray.report.explain docs/configuration.md
+
+.PHONY: install demo test test-slow bench docs-config

@@ -1,4 +1,4 @@
-"""Command line: `rrt-ray run | sweep | eval | report | configs`, and `rrt-ray --version`."""
+"""Command line: `rrt-ray run | sweep | eval | report | configs | explain | demo`, and `rrt-ray --version`."""
 
 from __future__ import annotations
 
@@ -25,7 +25,9 @@ def version() -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rrt-ray", description="RRT-RL: tree-based sample collection for DQN, on Ray")
+    p = argparse.ArgumentParser(prog="rrt-ray", description="RRT-RL: tree-based sample collection for DQN, on Ray",
+                                epilog="rrt-ray explain [SECTION[.FIELD]] says what every config field does; "
+                                       "rrt-ray configs lists the shipped configs")
     p.add_argument("--version", action="version", version=f"rrt-ray {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the paper's protocol (and baselines) for one config")
@@ -59,6 +61,14 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("dir", help="a run folder or a Tune experiment folder")
     rep.add_argument("--out", help="where to write (default: DIR/report)")
     sub.add_parser("configs", help="list the shipped configs and sweeps by name")
+    ex = sub.add_parser("explain", help="every config field: its type, default, allowed values and what it does")
+    ex.add_argument("target", nargs="?", metavar="SECTION[.FIELD]",
+                    help="one section (e.g. tree) or one field (e.g. tree.rollout_k); none = every section's fields")
+    ex.add_argument("--markdown", action="store_true", help="every field as Markdown tables (docs/configuration.md)")
+    d = sub.add_parser("demo", help="the best recipe beside the paper's quick protocol and dqn on CartPole, "
+                                    "one table (make demo)")
+    d.add_argument("demo", nargs="?", default="demo", help="a demo file, or a shipped one's name (default: demo)")
+    d.add_argument("--out", help="results folder (default: <out_dir>/<name>-<timestamp>)")
     return p
 
 
@@ -78,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return {"run": _run, "sweep": _sweep, "eval": _eval, "report": _report, "configs": _configs}[args.command](args)
+        commands = {"run": _run, "sweep": _sweep, "eval": _eval, "report": _report, "configs": _configs,
+                    "explain": _explain, "demo": _demo}
+        return commands[args.command](args)
     except ConfigError as err:
         print(f"rrt-ray: error: {err}", file=sys.stderr)
         raise SystemExit(2)
@@ -254,6 +266,27 @@ def _configs(args) -> int:
         print("\n".join(lines), flush=True)
     except BrokenPipeError:  # `rrt-ray configs | head`: the reader has what it wanted
         sys.stdout = None
+    return 0
+
+
+def _explain(args) -> int:
+    from rrt_ray.report import explain
+
+    if args.markdown and args.target:
+        raise ConfigError(f"explain --markdown: prints every section; give no SECTION[.FIELD] (got {args.target!r})")
+    out = explain.markdown() if args.markdown else explain.text(args.target)
+    try:
+        print(out, flush=True)
+    except BrokenPipeError:  # `rrt-ray explain | head`
+        sys.stdout = None
+    return 0
+
+
+def _demo(args) -> int:
+    from rrt_ray.arms.demo import load_demo, run_demo
+
+    folder, _ = run_demo(load_demo(args.demo), Path(args.out) if args.out else None)
+    print((folder / "demo.md").read_text(), end="")
     return 0
 
 

@@ -24,11 +24,15 @@ SB3Key = Literal["learning_rate", "batch_size", "buffer_size", "learning_starts"
 
 
 class _Section(BaseModel):
-    # allow_inf_nan=False: every float field must be finite (`inf`/`nan` would run and report NaN losses)
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+    # allow_inf_nan=False: every float field must be finite (`inf`/`nan` would run and report NaN losses);
+    # use_attribute_docstrings: the string under each field becomes its description (`rrt-ray explain`)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False,
+                              use_attribute_docstrings=True)
 
 
 class RunConfig(_Section):
+    """name, root seed, arms, mode and one env-step budget of the run"""
+
     name: str = "run"
     """name of the run; results go to `<out_dir>/<name>`"""
     seed: int = Field(default=0, ge=0)
@@ -57,6 +61,8 @@ class RunConfig(_Section):
 
 
 class EnvConfig(_Section):
+    """which env, its training time limit and reward, and the hidden-state bounds for random targets"""
+
     id: str = "CartPole-v1"
     """Gymnasium id of a restorable env (see rrt_ray.envs.registry); a plug-in env as `module:EnvId`, whose module
     is imported first in every process (it must be importable there: installed, or on PYTHONPATH)"""
@@ -71,9 +77,12 @@ class EnvConfig(_Section):
 
 
 class NetworkConfig(_Section):
+    """the Q-network MLP every arm of ours uses, and its input scaling and features"""
+
     hidden: list[int] = Field(default_factory=lambda: [256, 256], min_length=1)
     """hidden layer sizes of the Q-network MLP (paper: [256, 256])"""
     activation: Literal["relu", "tanh"] = "relu"
+    """activation after each hidden layer"""
     input_norm: Literal["none", "obs_bounds"] = "none"
     """obs_bounds: scale each observation dimension the env's observation space bounds onto [-1, 1] inside the
     network (unbounded dimensions pass unscaled); none = raw observations (the paper)"""
@@ -93,9 +102,12 @@ class NetworkConfig(_Section):
 
 
 class LearnerConfig(_Section):
+    """the DQN learner every arm of ours shares: optimiser, loss, value targets, evaluation cadence"""
+
     lr: float = Field(default=1e-3, gt=0)
     """Adam learning rate"""
     gamma: float = Field(default=0.999, ge=0, le=1)
+    """discount factor (paper: 0.999)"""
     batch_size: int = Field(default=1000, ge=1)
     """minibatch size, sampled uniformly with replacement from the buffer"""
     updates: int = Field(default=1000, ge=1)
@@ -103,8 +115,11 @@ class LearnerConfig(_Section):
     target_update_every: int = Field(default=10, ge=1)
     """copy the online network into the target network every T updates"""
     loss: Literal["mse", "huber"] = "mse"
+    """TD loss: mse (the paper) or huber (smooth L1)"""
     double_q: bool = False
+    """double DQN: the online network picks the next action, the target network values it"""
     grad_clip: Optional[float] = Field(default=None, gt=0)
+    """clip the gradient's global norm to this; None = no clipping"""
     target: Literal["td", "tree_return", "td_tree_bound", "graph", "td_graph_bound"] = "td"
     """value target on fixed pools (rrt, fixed_buffer arms; the dqn arm's circular buffer stays td):
     td (the paper); tree_return = the best discounted return found below each edge (deterministic envs only,
@@ -144,6 +159,8 @@ class LearnerConfig(_Section):
 
 
 class GuideConfig(_Section):
+    """the rrt arm's guide DQN (paper mode): its random-walk pool and training"""
+
     pool_size: int = Field(default=5000, ge=0)
     """random-walk transitions the guide DQN is trained on (counted in the rrt arm's env steps);
     0 = no guide: the tree grows with a uniform rollout policy (tree.metric euclidean_state only)"""
@@ -152,6 +169,8 @@ class GuideConfig(_Section):
 
 
 class TreeConfig(_Section):
+    """the RRT forest: its size, rollouts, nearest-node metric, random targets and search"""
+
     n_samples: int = Field(default=1000, ge=1)
     """N: exactly this many transitions in the forest"""
     rollout_k: int = Field(default=5, ge=1)
@@ -198,15 +217,20 @@ class TreeConfig(_Section):
 
 
 class BaselineConfig(_Section):
+    """the baseline arms: fixed_buffer, dqn, rllib_dqn and sb3_dqn"""
+
     fixed_buffer_size: Optional[int] = Field(default=None, ge=1)
     """fixed_buffer arm pool size; None = tree.n_samples (same sample budget as the tree)"""
     dqn_env_steps: Optional[int] = Field(default=None, ge=1)
     """dqn arm env steps; None = tree.n_samples"""
     dqn_buffer_capacity: int = Field(default=50_000, ge=1)
+    """dqn arm: transitions its circular replay buffer holds"""
     dqn_learning_starts: int = Field(default=0, ge=0)
     """env steps before the first update (updates are spread evenly over the rest)"""
     epsilon_start: float = Field(default=1.0, ge=0, le=1)
+    """dqn arm: epsilon of its epsilon-greedy collection at the first env step"""
     epsilon_end: float = Field(default=0.05, ge=0, le=1)
+    """dqn arm: epsilon after the decay (<= epsilon_start)"""
     epsilon_fraction: float = Field(default=0.5, gt=0, le=1)
     """share of the dqn arm's env steps over which epsilon decays linearly"""
     rllib_settings: Literal["tuned_example", "ours"] = "tuned_example"
@@ -231,6 +255,8 @@ class BaselineConfig(_Section):
 
 
 class EvalConfig(_Section):
+    """the one evaluator: test and validation seeds, episodes, the forest policy"""
+
     episodes: int = Field(default=100, ge=1)
     """greedy episodes per evaluation, each from its own fixed seed"""
     seed_base: int = Field(default=1_000_000, ge=0)
@@ -249,6 +275,8 @@ class EvalConfig(_Section):
 
 
 class ExplorerConfig(_Section):
+    """collection: inline or on Ray explorer actors, weight syncs, online mode, restarts"""
+
     num_actors: int = Field(default=0, ge=0)
     """0 = run inline in the driver without Ray; >0 = that many Ray explorer actors"""
     cpus_per_actor: float = Field(default=1.0, gt=0)
@@ -266,6 +294,8 @@ class ExplorerConfig(_Section):
 
 
 class Config(_Section):
+    """a whole run: one section per concern, each strict (unknown keys are refused)"""
+
     run: RunConfig = RunConfig()
     env: EnvConfig = EnvConfig()
     network: NetworkConfig = NetworkConfig()
