@@ -1,4 +1,4 @@
-# Quick CartPole protocol: the README's main job (< 5 minutes on 2 cores).
+# Quick CartPole protocol: the paper's three phases in < 5 minutes on 2 cores (an entry of `make demo`).
 # Paper values except where noted; see configs/cartpole.yaml for the paper's run.
 run:
   name: cartpole_quick

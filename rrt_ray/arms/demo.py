@@ -122,7 +122,8 @@ def headline(rows: list[dict], env_steps: int) -> str:
     best, second = ranked[0], ranked[1]
     if _score(best) == _score(second):
         tied = [r["label"] for r in ranked if _score(r) == _score(best)]
-        return f"tie: {' and '.join(tied)} at {_score(best):.1f}, {env_steps:,} env steps"
+        names = ", ".join(tied[:-1]) + f" and {tied[-1]}"
+        return f"tie: {names} at {_score(best):.1f} each, at {env_steps:,} env steps"
     return f"{best['label']} won: {_score(best):.1f} vs {second['label']} {_score(second):.1f} at {env_steps:,} env steps"
 
 

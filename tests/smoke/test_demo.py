@@ -6,7 +6,7 @@ import sys
 
 import yaml
 
-TINY = {"learner.updates": 20, "learner.eval_every": 10, "learner.batch_size": 32, "eval.episodes": 3,
+TINY = {"tree.n_samples": None, "learner.updates": 20, "learner.eval_every": 10, "learner.batch_size": 32, "eval.episodes": 3,
         "eval.validation_episodes": 2, "network.hidden": [32]}
 
 
@@ -20,7 +20,7 @@ def test_demo_runs_each_config_once_and_prints_one_table(tmp_path):
         {"label": "rrt (quick)", "config": "cartpole_quick", "arm": "rrt", "set": {**TINY, "guide.pool_size": 200}},
         {"label": "dqn", "config": "cartpole_quick", "arm": "dqn", "set": {**TINY, "guide.pool_size": 200}},
         {"label": "rrt (no guide)", "config": "cartpole_quick", "arm": "rrt",
-         "set": {**TINY, "guide.pool_size": 0, "tree.n_samples": None, "tree.metric": "euclidean_state"}}]}
+         "set": {**TINY, "guide.pool_size": 0, "tree.metric": "euclidean_state"}}]}
     (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(spec))
     proc = demo("tiny.yaml", "--out", "out", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

@@ -17,7 +17,11 @@ def test_headline_names_the_winner_and_the_runner_up():
 
 
 def test_headline_says_tie():
-    assert headline([row("a", 500.0), row("b", 500.0), row("c", 1.0)], 5000) == "tie: a and b at 500.0, 5,000 env steps"
+    assert headline([row("a", 500.0), row("b", 500.0), row("c", 1.0)], 5000) == "tie: a and b at 500.0 each, at 5,000 env steps"
+
+
+def test_a_three_way_tie_names_all_three():
+    assert headline([row("a", 9.3), row("b", 9.3), row("c", 9.3)], 300) == "tie: a, b and c at 9.3 each, at 300 env steps"
 
 
 def test_without_a_selected_snapshot_the_final_one_counts():
