@@ -105,13 +105,12 @@ class LearnerConfig(_Section):
     loss: Literal["mse", "huber"] = "mse"
     double_q: bool = False
     grad_clip: Optional[float] = Field(default=None, gt=0)
-    target: Literal["td", "tree_return", "td_tree_bound", "graph", "td_graph_bound"] = "td"
+    target: Literal["td", "graph", "td_graph_bound"] = "td"
     """value target on fixed pools (rrt, fixed_buffer arms; the dqn arm's circular buffer stays td):
-    td (the paper); tree_return = the best discounted return found below each edge (deterministic envs only,
-    leaves bootstrapped from the target net); td_tree_bound = max(td, tree_return), optimality tightening;
-    graph = r + gamma V(s') with V from value iteration over the forest merged into a graph (states in one
-    graph_resolution cell are one vertex, so branches share values; untried actions filled per tree_leaf);
-    td_graph_bound = max(td, graph)"""
+    td (the paper); graph = r + gamma V(s') with V from value iteration over the forest merged into a graph
+    (states in one graph_resolution cell are one vertex, so branches share values; untried actions filled per
+    tree_leaf); td_graph_bound = max(td, graph). Tree returns (the best return below each edge) measured no
+    better than td and were removed (docs/reproduction.md)"""
     graph_resolution: Optional[float] = Field(default=None, ge=0)
     """graph targets: side of the merge cell in observation units normalised to the pool's range; 0 = only
     coinciding states merge; None = half the median step length, or 0 for grid-valued observations"""
@@ -121,17 +120,9 @@ class LearnerConfig(_Section):
     needs a graph target); 0 = off"""
     margin: float = Field(default=0.8, gt=0)
     """the margin of margin_weight's loss (DQfD: 0.8)"""
-    cql_weight: float = Field(default=0.0, ge=0)
-    """weight of a CQL(H) penalty, logsumexp Q - Q(s, a); 0 = off. Counters offline over-estimation"""
-    target_tau: Optional[float] = Field(default=None, gt=0, le=1)
-    """Polyak averaging of the target network every update; None = hard copy every target_update_every"""
-    lr_schedule: Literal["constant", "cosine"] = "constant"
-    """cosine: the learning rate decays to 0 over learner.updates"""
     tree_leaf: Literal["target_q", "lower_bound"] = "target_q"
-    """tree returns at unexpanded leaves: max_a Q_target (the issue's estimate), or the lowest return the rewards
-    allow (then every tree return is a real, achievable lower bound: exact optimality tightening)"""
-    tree_return_every: int = Field(default=1, ge=1)
-    """recompute tree returns at most every this many updates (and whenever the target net changes)"""
+    """graph targets at untried actions and unexpanded leaves: Q_target (recomputed as the target net copies), or
+    the lowest return the rewards allow (computed once; every value is then a real, achievable lower bound)"""
     clip_targets: bool = False
     """clip TD targets to the return bounds the rewards allow (standard rewards only)"""
     eval_every: int = Field(default=100, ge=1)
@@ -404,7 +395,7 @@ def _check_cross_fields(cfg: Config) -> None:
         raise ConfigError(f"guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state' "
                           f"(got {cfg.tree.metric!r}; the Q metrics embed nodes with the guide's Q)")
     if cfg.learner.target != "td" and cfg.run.mode == "online":
-        raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns are computed on fixed pools; "
+        raise ConfigError(f"learner.target={cfg.learner.target!r}: graph targets are computed on fixed pools; "
                           f"run.mode='online' (a growing buffer) allows only 'td'")
     rllib = [a for a in cfg.run.arms if a.startswith("rllib")]
     if cfg.network.input_features != "none" and rllib:
@@ -417,12 +408,8 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.margin_weight > 0 and not graph:
         raise ConfigError(f"learner.margin_weight={cfg.learner.margin_weight}: the goal paths come from graph values; "
                           f"needs learner.target 'graph' or 'td_graph_bound' (got {cfg.learner.target!r})")
-    if cfg.learner.tree_leaf == "lower_bound" and cfg.learner.target in ("tree_return", "td_tree_bound") and (
-            spec.reward_range is None or cfg.env.reward_shaping != "none"):
-        raise ConfigError(f"learner.tree_leaf='lower_bound': needs standard rewards and an env that registers a "
-                          f"reward_range (got {cfg.env.id}, env.reward_shaping={cfg.env.reward_shaping!r})")
     if cfg.learner.target != "td" and not spec.deterministic:
-        raise ConfigError(f"learner.target={cfg.learner.target!r}: tree returns need a deterministic env "
+        raise ConfigError(f"learner.target={cfg.learner.target!r}: graph targets need a deterministic env "
                           f"and {cfg.env.id} is not registered as one (EnvSpec.deterministic)")
     ev = cfg.eval
     if ev.validation_episodes > 0 and ev.validation_seed_base < ev.seed_base:

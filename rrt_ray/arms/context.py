@@ -102,7 +102,7 @@ class Context:
             self._warned_q.add(key)
             lo, hi = self.q_bounds
             print(f"[rrt-ray] warning: {key}: Q left the bounds the rewards allow [{lo:g}, {hi:g}] at update "
-                  f"{learner.q_bound_exceeded_at} (the learner over-extrapolates; see learner.cql_weight, "
+                  f"{learner.q_bound_exceeded_at} (the learner over-extrapolates; see "
                   f"learner.clip_targets)", file=sys.stderr)
         if learner.diverged is not None:
             self.warn_divergence(key, learner.diverged)

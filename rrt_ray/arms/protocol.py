@@ -23,7 +23,6 @@ from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
 from rrt_ray.learner.graph_values import GraphTargets
 from rrt_ray.learner.network import NumpyQ
-from rrt_ray.learner.tree_backup import SubtreeReturns
 from rrt_ray.types import Transitions
 
 
@@ -56,9 +55,6 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     if learner.value_target in ("graph", "td_graph_bound"):
         graph = GraphTargets(data, learner, ctx.q_bounds[0] if ctx.q_bounds else None,
                              max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
-        tree = graph
-    else:
-        tree = None if learner.value_target == "td" else TreeReturns(data, learner, ctx.q_bounds)
     forest = ctx.cfg.eval.forest_policy and graph is not None and phase == "fresh"
 
     def evaluate(metrics=None) -> None:
@@ -75,8 +71,8 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     with ctx.bar(updates, f"{arm}:{phase} updates") as bar:
         for u in range(1, updates + 1):
             batch = buffer.sample(cfg.batch_size, rng)
-            if tree is not None:
-                batch["tree_return"] = tree.at(batch["index"], update=u - 1)
+            if graph is not None:
+                batch["graph_target"] = graph.at(batch["index"], update=u - 1)
             if margin:
                 batch.update(graph.expert_batch(cfg.batch_size, rng))
             metrics = learner.update(batch)
@@ -84,27 +80,6 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
             if u % cfg.eval_every == 0 or u == updates:
                 evaluate(metrics)
     return rows
-
-
-class TreeReturns:
-    """Every slot's tree return beside a fixed pool (slot i = data[i]); refreshed whenever the leaves'
-    bootstrap, the target net, has changed (tree_leaf: target_q), computed once for lower-bound leaves."""
-
-    def __init__(self, data: Transitions, learner: DQNLearner, q_bounds):
-        cfg = learner.cfg
-        self.data, self.learner, self.low = data, learner, q_bounds[0] if q_bounds else None
-        self.backup = SubtreeReturns(node=data.node, parent=data.parent, reward=data.reward,
-                                     terminated=data.terminated, gamma=cfg.gamma)
-        copy_every = 1 if cfg.target_tau is not None else cfg.target_update_every
-        self.refresh_every = max(copy_every, cfg.tree_return_every) if cfg.tree_leaf == "target_q" else None
-        self.returns: np.ndarray | None = None
-
-    def at(self, index: np.ndarray, update: int) -> np.ndarray:
-        if self.returns is None or (self.refresh_every and update % self.refresh_every == 0):
-            leaf = (self.learner.max_target_q(self.data.next_obs) if self.refresh_every
-                    else np.full(len(self.data), self.low))
-            self.returns = self.backup(leaf).astype(np.float32)
-        return self.returns[index]
 
 
 # -- the three arms ------------------------------------------------------------------------------
@@ -158,7 +133,7 @@ def run_dqn(ctx: Context) -> ArmResult:
     cfg, b = ctx.cfg, ctx.cfg.baselines
     t0 = time.perf_counter()
     total = b.dqn_env_steps or cfg.tree.n_samples
-    learner = ctx.new_learner(value_target="td")  # standard DQN: tree returns are for fixed pools
+    learner = ctx.new_learner(value_target="td")  # standard DQN: graph targets are for fixed pools
     version, weights = learner.get_weights()
     collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version)
     buffer = UniformReplay(b.dqn_buffer_capacity, ctx.obs_dim, circular=True)

@@ -307,7 +307,7 @@ def not_replicated(cfg: Config) -> list[str]:
     from rrt_ray.config import LearnerConfig, NetworkConfig
 
     default = LearnerConfig()
-    names = ("target", "cql_weight", "target_tau", "lr_schedule", "clip_targets", "tree_leaf")
+    names = ("target", "clip_targets", "tree_leaf")
     out = [f"learner.{k}={getattr(cfg.learner, k)!r}" for k in names if getattr(cfg.learner, k) != getattr(default, k)]
     if cfg.network.input_norm != NetworkConfig().input_norm:
         out.append(f"network.input_norm={cfg.network.input_norm!r}")

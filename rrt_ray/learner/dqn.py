@@ -1,9 +1,9 @@
 """DQN learner (paper §2.2): TD targets from a periodically copied target network, Adam.
 
 Bootstraps through time-limit truncation and not through termination. Options for offline data
-(all off by default, the paper's learner): tree-return targets or lower bounds (`learner.target`,
-the batch then carries `tree_return`), a CQL penalty, Polyak target averaging, a cosine learning-rate
-schedule, and targets clipped to the return bounds the rewards allow.
+(all off by default, the paper's learner): graph-value targets or lower bounds (`learner.target`,
+the batch then carries `graph_target`), a large-margin loss on the forest's goal paths, and targets
+clipped to the return bounds the rewards allow.
 """
 
 from __future__ import annotations
@@ -29,15 +29,15 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_target: to
     return reward + gamma * (1.0 - terminated.float()) * bootstrap
 
 
-def value_targets(td: torch.Tensor, tree_return: torch.Tensor | None, mode: str) -> torch.Tensor:
-    """td: the TD target; tree_return: the best return found below the edge (see tree_backup)."""
+def value_targets(td: torch.Tensor, graph_target: torch.Tensor | None, mode: str) -> torch.Tensor:
+    """td: the TD target; graph_target: r + gamma V(s') from the forest's graph values (see graph_values)."""
     if mode == "td":
         return td
-    if tree_return is None:
-        raise ValueError(f"learner.target={mode!r} needs the batch's tree_return")
-    if mode in ("tree_return", "graph"):
-        return tree_return
-    return torch.maximum(td, tree_return)  # optimality tightening: a real return is a lower bound
+    if graph_target is None:
+        raise ValueError(f"learner.target={mode!r} needs the batch's graph_target")
+    if mode == "graph":
+        return graph_target
+    return torch.maximum(td, graph_target)  # td_graph_bound: a real return is a lower bound
 
 
 def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float) -> torch.Tensor:
@@ -45,11 +45,6 @@ def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float)
     bonus = torch.full_like(q_all, margin)
     bonus.scatter_(1, expert_action[:, None], 0.0)
     return ((q_all + bonus).max(dim=1).values - q_all.gather(1, expert_action[:, None]).squeeze(1)).mean()
-
-
-def cql_penalty(q_all: torch.Tensor, q_taken: torch.Tensor) -> torch.Tensor:
-    """CQL(H): push down every action's Q (soft maximum) and up the one the data took."""
-    return (torch.logsumexp(q_all, dim=1) - q_taken).mean()
 
 
 def divergence(update: int, values: dict[str, float], limit: float | None) -> DivergenceError | None:
@@ -84,10 +79,6 @@ class DQNLearner:
         self.target.load_state_dict(self.q.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=learner_cfg.lr)
-        total = learner_cfg.updates
-        schedule = (lambda u: 0.5 * (1.0 + math.cos(math.pi * min(u / total, 1.0)))) \
-            if learner_cfg.lr_schedule == "cosine" else (lambda u: 1.0)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, schedule)
         self.q_bounds = q_bounds
         self.q_bound_exceeded_at: int | None = None  # first update whose batch Q left q_bounds
         self.updates = 0
@@ -105,15 +96,15 @@ class DQNLearner:
             next_q_target = self.target(next_obs)
             next_q_online = self.q(next_obs) if cfg.double_q else None
             y = td_targets(reward, terminated, next_q_target, cfg.gamma, next_q_online)
-            tree_return = batch.get("tree_return")
-            y = value_targets(y, None if tree_return is None else torch.as_tensor(tree_return, dtype=y.dtype),
+            graph_target = batch.get("graph_target")
+            y = value_targets(y, None if graph_target is None else torch.as_tensor(graph_target, dtype=y.dtype),
                               self.value_target)
             if cfg.clip_targets and self.q_bounds is not None:
                 y = y.clamp(*self.q_bounds)
         q_all = self.q(obs)
         q_taken = q_all.gather(1, action[:, None]).squeeze(1)
         td_loss = F.mse_loss(q_taken, y) if cfg.loss == "mse" else F.smooth_l1_loss(q_taken, y)
-        loss = td_loss + cfg.cql_weight * cql_penalty(q_all, q_taken) if cfg.cql_weight > 0 else td_loss
+        loss = td_loss
         if cfg.margin_weight > 0 and len(batch.get("expert_obs", ())):
             expert_q = self.q(torch.as_tensor(batch["expert_obs"]))
             loss = loss + cfg.margin_weight * margin_loss(expert_q, torch.as_tensor(batch["expert_action"]).long(),
@@ -131,14 +122,9 @@ class DQNLearner:
         with torch.no_grad():  # one sum per tensor: a non-finite weight makes its sum non-finite
             weight_sum = torch.stack([p.sum() for p in self.q.parameters()]).sum().item()
         self._check(self.updates + 1, {"learner/weights_sum": weight_sum}, limit=False)
-        self.scheduler.step()
         self.updates += 1
         self.version += 1
-        if cfg.target_tau is not None:
-            with torch.no_grad():
-                for t, p in zip(self.target.parameters(), self.q.parameters()):
-                    t.lerp_(p, cfg.target_tau)
-        elif self.updates % cfg.target_update_every == 0:
+        if self.updates % cfg.target_update_every == 0:
             self.target.load_state_dict(self.q.state_dict())
         if self.q_bounds is not None and self.q_bound_exceeded_at is None:
             lo, hi = self.q_bounds
@@ -169,14 +155,6 @@ class DQNLearner:
                 out[i:i + chunk] = self.target(torch.as_tensor(obs[i:i + chunk])).numpy()
         return out
 
-    def max_target_q(self, obs: np.ndarray, chunk: int = 65536) -> np.ndarray:
-        """max_a Q_target(obs, a) for a whole pool (leaf values of the tree returns)."""
-        out = np.empty(len(obs), np.float64)
-        with torch.no_grad():
-            for i in range(0, len(obs), chunk):
-                out[i:i + chunk] = self.target(torch.as_tensor(obs[i:i + chunk])).max(dim=1).values.numpy()
-        return out
-
     def get_weights(self) -> tuple[int, Weights]:
         return self.version, self.q.get_weights()
 
@@ -187,7 +165,7 @@ class DQNLearner:
     def save(self) -> bytes:
         buf = io.BytesIO()
         torch.save({"q": self.q.state_dict(), "target": self.target.state_dict(),
-                    "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                    "optimizer": self.optimizer.state_dict(),
                     "updates": self.updates, "q_bound_exceeded_at": self.q_bound_exceeded_at,
                     "version": self.version, "torch_rng": torch.get_rng_state()}, buf)
         return buf.getvalue()
@@ -198,7 +176,5 @@ class DQNLearner:
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates, self.version = int(state["updates"]), int(state["version"])
-        if "scheduler" in state:
-            self.scheduler.load_state_dict(state["scheduler"])
         self.q_bound_exceeded_at = state.get("q_bound_exceeded_at")
         torch.set_rng_state(state["torch_rng"])

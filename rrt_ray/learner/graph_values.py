@@ -143,8 +143,7 @@ class GraphTargets:
         self.graph = ForestGraph(data, learner.n_actions, cfg.gamma, resolution=cfg.graph_resolution)
         # the lowest return the rewards allow: the env's bound when it registers one, else the pool's rewards'
         self.low = low if low is not None else min(0.0, float(np.min(data.reward, initial=0.0))) / (1.0 - cfg.gamma)
-        copy_every = 1 if cfg.target_tau is not None else cfg.target_update_every
-        self.refresh_every = max(copy_every, cfg.tree_return_every) if cfg.tree_leaf == "target_q" else None
+        self.refresh_every = cfg.target_update_every if cfg.tree_leaf == "target_q" else None  # as the target net copies
         self.result: Backup | None = None
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)

@@ -59,13 +59,12 @@ def test_same_config_same_numbers(tmp_path):
 
 
 def test_learning_options_run_end_to_end(tmp_path):
-    """The issue-7 options through the CLI: no guide, expand all, tree bound, CQL, Polyak, cosine lr, clipping,
+    """The learning options through the CLI: no guide, expand all, graph bound with lower-bound leaves, clipping,
     scaled inputs."""
     out = tmp_path / "opts"
     opts = ["--set", "run.arms=[rrt,fixed_buffer]", "--set", "env.id=MountainCar-v0", "--set", "guide.pool_size=0",
             "--set", "tree.metric=euclidean_state", "--set", "tree.expand=all", "--set", "tree.n_roots=3",
-            "--set", "learner.target=td_tree_bound", "--set", "learner.tree_leaf=lower_bound",
-            "--set", "learner.cql_weight=0.1", "--set", "learner.target_tau=0.05", "--set", "learner.lr_schedule=cosine",
+            "--set", "learner.target=td_graph_bound", "--set", "learner.tree_leaf=lower_bound",
             "--set", "learner.clip_targets=true", "--set", "eval.validation_episodes=2",
             "--set", "network.input_norm=obs_bounds"]
     proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),

@@ -58,10 +58,8 @@ def test_yaml_file_errors(tmp_path):
 
 @pytest.mark.parametrize("data, message", [
     ({"guide": {"pool_size": 0}}, "guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state'"),
-    ({"learner": {"target": "td_tree_bound"}, "run": {"mode": "online"}},
-     "learner.target='td_tree_bound': tree returns are computed on fixed pools"),
-    ({"learner": {"tree_leaf": "lower_bound", "target": "td_tree_bound"}, "env": {"reward_shaping": "public_code"}},
-     "learner.tree_leaf='lower_bound': needs standard rewards"),
+    ({"learner": {"target": "td_graph_bound"}, "run": {"mode": "online"}},
+     "learner.target='td_graph_bound': graph targets are computed on fixed pools"),
 ])
 def test_learning_option_cross_checks(data, message):
     from rrt_ray.config import build_config
@@ -71,15 +69,15 @@ def test_learning_option_cross_checks(data, message):
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
-def test_tree_returns_refuse_a_stochastic_env(monkeypatch):
+def test_graph_targets_refuse_a_stochastic_env(monkeypatch):
     from rrt_ray.config import build_config
     from rrt_ray.envs import registry
 
     spec = registry.get_spec("CartPole-v1")
     monkeypatch.setitem(registry._REGISTRY, "CartPole-v1", registry.EnvSpec(
         spec.id, spec.factory, spec.state_dim, spec.solved_threshold, spec.goal_on_termination, deterministic=False))
-    with pytest.raises(ConfigError, match="tree returns need a deterministic env"):
-        build_config({"learner": {"target": "tree_return"}})
+    with pytest.raises(ConfigError, match="graph targets need a deterministic env"):
+        build_config({"learner": {"target": "graph"}})
 
 
 def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale():

@@ -127,23 +127,17 @@ def test_buffer_fixed_and_circular(rng):
 
 
 # -- options for offline data ------------------------------------------------------------------------
-from rrt_ray.learner.dqn import cql_penalty, value_targets  # noqa: E402
+from rrt_ray.learner.dqn import value_targets  # noqa: E402
 
 
 def test_value_targets_modes():
     td = torch.tensor([1.0, -5.0, 3.0])
-    tree = torch.tensor([2.0, -7.0, 0.5])
-    np.testing.assert_allclose(value_targets(td, tree, "td").numpy(), td.numpy())
-    np.testing.assert_allclose(value_targets(td, tree, "tree_return").numpy(), tree.numpy())
-    np.testing.assert_allclose(value_targets(td, tree, "td_tree_bound").numpy(), [2.0, -5.0, 3.0])
-    with pytest.raises(ValueError, match="tree_return"):
-        value_targets(td, None, "td_tree_bound")
-
-
-def test_cql_penalty_hand_value():
-    q_all = torch.tensor([[0.0, np.log(3.0)]])
-    q_taken = torch.tensor([0.0])
-    assert cql_penalty(q_all, q_taken).item() == pytest.approx(np.log(4.0))  # logsumexp = log(1 + 3)
+    graph = torch.tensor([2.0, -7.0, 0.5])
+    np.testing.assert_allclose(value_targets(td, graph, "td").numpy(), td.numpy())
+    np.testing.assert_allclose(value_targets(td, graph, "graph").numpy(), graph.numpy())
+    np.testing.assert_allclose(value_targets(td, graph, "td_graph_bound").numpy(), [2.0, -5.0, 3.0])
+    with pytest.raises(ValueError, match="graph_target"):
+        value_targets(td, None, "td_graph_bound")
 
 
 def _batch():
@@ -157,42 +151,25 @@ def _learner(**learner):
                       q_bounds=(-2.0, 2.0))
 
 
-def test_polyak_target_moves_a_tau_share_each_update():
-    lr = _learner(target_tau=0.25)
-    before = [p.detach().clone() for p in lr.target.parameters()]
-    lr.update(_batch())
-    for t0, t, q in zip(before, lr.target.parameters(), lr.q.parameters()):
-        torch.testing.assert_close(t, 0.75 * t0 + 0.25 * q.detach())
-
-
-def test_cosine_schedule_reaches_zero_at_the_last_update():
-    lr = _learner(lr_schedule="cosine")
-    lrs = []
-    for _ in range(100):
-        lr.update(_batch())
-        lrs.append(lr.optimizer.param_groups[0]["lr"])
-    assert lrs[49] == pytest.approx(0.5e-2, rel=0.05) and lrs[-1] == pytest.approx(0.0, abs=1e-9)
-
-
 def test_clipped_targets_and_q_bound_tracking():
-    lr = _learner(clip_targets=True, target="tree_return")
-    batch = {**_batch(), "tree_return": np.array([50.0, -50.0], np.float32)}  # far outside [-2, 2]
+    lr = _learner(clip_targets=True, target="graph")
+    batch = {**_batch(), "graph_target": np.array([50.0, -50.0], np.float32)}  # far outside [-2, 2]
     for _ in range(200):
         lr.update(batch)
     q = NumpyQ(lr.get_weights()[1])(np.eye(2, dtype=np.float32))
     assert q[0, 0] == pytest.approx(2.0, abs=0.1) and q[1, 1] == pytest.approx(-2.0, abs=0.1)
-    unclipped = _learner(target="tree_return")
+    unclipped = _learner(target="graph")
     for _ in range(200):
         unclipped.update(batch)
     assert unclipped.q_bound_exceeded_at is not None  # Q went to +-50: flagged
 
 
 def test_value_target_override_keeps_circular_buffers_on_td():
-    lr = _learner(target="td_tree_bound")
+    lr = _learner(target="td_graph_bound")
     assert DQNLearner(obs_dim=2, n_actions=2, network_cfg=Config().network, learner_cfg=lr.cfg, seed=0,
                       value_target="td").value_target == "td"
-    with pytest.raises(ValueError, match="tree_return"):
-        lr.update(_batch())  # a fixed-pool learner without tree returns in its batch is a bug, not a silent td
+    with pytest.raises(ValueError, match="graph_target"):
+        lr.update(_batch())  # a fixed-pool learner without graph targets in its batch is a bug, not a silent td
 
 
 def test_input_norm_scales_bounded_dims_and_exports_a_plain_mlp():

@@ -152,7 +152,7 @@ def test_module_colon_id_imports_the_module_then_finds_the_env(monkeypatch):
 
 def test_an_adapter_registered_by_its_module_works_by_module_id(plugin):
     plugin("chain_ok", adapter_module("chain_ok"))
-    cfg = build_config({"env": {"id": "chain_ok:Chain-v0"}, "learner": {"target": "tree_return"}})
+    cfg = build_config({"env": {"id": "chain_ok:Chain-v0"}, "learner": {"target": "graph"}})
     env = registry.make_env(cfg.env)
     s, _ = env.reset(0)
     for _ in range(9):
