@@ -47,7 +47,7 @@ def collection(n_actors: int, per_actor: int, chunk: int, seed: int) -> float:
         left[i] -= min(chunk, left[i])
     got = 0
     while pool.pending():
-        for i, t in pool.ready():
+        for i, t in pool.collect():
             got += len(t)
             if left[i]:
                 pool.submit(i, min(chunk, left[i]))
@@ -122,9 +122,9 @@ def main() -> None:
     torch.set_num_threads(1)
     import ray
 
-    from rrt_ray.distributed.ray_pool import ensure_ray
+    from rrt_ray.distributed.ray_start import start_ray
 
-    started = ensure_ray()
+    started = start_ray()
     print(f"Ray: {ray.cluster_resources().get('CPU', 0):.0f} CPUs, {os.cpu_count()} cores on this machine")
     out: dict = {}
     rates = {n: max(collection(n, args.per_actor, args.chunk, seed=r) for r in range(args.repeats)) for n in (1, 2)}

@@ -156,7 +156,7 @@ def _resume_folder(given: str):
     """The run folder `--resume` names, with a checkpoint in it (RUN/checkpoint itself resolves to RUN)."""
     from pathlib import Path
 
-    from rrt_ray.distributed.checkpoint import DIR, check_run_config
+    from rrt_ray.runs.checkpoint import DIR, check_run_config
 
     path = Path(given)
     if not path.is_dir():

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rrt_ray.config import Config, ConfigError
+from rrt_ray.distributed.ray_start import usable_cpus
 
 _TORCH_COPIES = 5  # online + target network, Adam's two moments, the gradients
 _NUMPY_COPIES = 3  # published weights, the evaluator's and an explorer's numpy copies
@@ -138,13 +139,6 @@ def check_memory(cfg: Config, allow_large: bool = False, available: int | None =
     top = max((p for p in parts if p.field == field), key=lambda p: p.bytes)
     raise ConfigError(f"{field}={_value(cfg, field)!r}: the run would need ~{size(total)} ({top.label} "
                       f"{size(top.bytes)}), {size(available)} available; {hint}")
-
-
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask), as a local Ray instance is sized (ensure_ray)."""
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def check_actors(cfg: Config) -> None:

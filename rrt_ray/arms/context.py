@@ -72,11 +72,13 @@ class Context:
         self.recorder = recorder
         self.progress = progress
         self.n_workers = max(cfg.explorer.num_actors, 1)
-        self.checkpoint = None  # distributed.checkpoint.RunCheckpoint, set by run(); online mode saves into it
+        self.checkpoint = None  # runs.checkpoint.RunCheckpoint, set by run(); online mode saves into it
         self.q_bounds = q_bounds(self.spec, cfg.learner.gamma, cfg.env.reward_shaping)
         self._warned_q: set[str] = set()
         self.divergences: list[dict] = []  # learner.on_divergence warn: each learner's first divergence, by arm:phase
         self.kept: dict[str, dict] = {}  # arm:phase -> {"row", "weights"}: the snapshot select_snapshot will pick
+        # every explorer-actor restart of the run, every pool's (pools come and go; a resume puts them back)
+        self.restart_events: list[dict] = []
 
     def new_learner(self, value_target: str | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,

@@ -19,9 +19,9 @@ import numpy as np
 
 from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
-from rrt_ray.distributed import checkpoint as ckpt
-from rrt_ray.distributed.collect import RESTARTS, InlinePool, worker_factory
+from rrt_ray.distributed.collect import CollectionPool, InlinePool, worker_factory
 from rrt_ray.distributed.pool import make_pool
+from rrt_ray.runs import checkpoint as ckpt
 from rrt_ray.types import Transitions
 
 ARM = "rrt"
@@ -30,20 +30,20 @@ ARM = "rrt"
 class Feed:
     """Batches of new transitions until `budget` have been collected.
 
-    Ray: one grow in flight per actor, taken as they arrive (no lockstep) and refilled at once, so
-    actors grow their next chunk while the learner trains. Inline: one chunk per call, in the driver.
+    One request per worker, refilled as soon as it is collected. On Ray actors the next chunk grows while
+    the learner trains, and batches are taken as they arrive (no lockstep); inline, a request is grown when
+    it is collected, so each chunk is one call in the driver with the weights it holds then.
     """
 
-    def __init__(self, pool, budget: int, chunk: int, received: int = 0):
+    def __init__(self, pool: CollectionPool, budget: int, chunk: int, received: int = 0):
         self.pool, self.budget, self.chunk, self.received = pool, budget, chunk, received
-        self.remote = hasattr(pool, "submit")
 
     @property
     def collecting(self) -> bool:
         return self.received < self.budget
 
     def _left(self) -> int:
-        return self.budget - self.received - (self.pool.pending() if self.remote else 0)
+        return self.budget - self.received - self.pool.pending()
 
     def _refill(self) -> None:
         for i in self.pool.live:
@@ -53,22 +53,15 @@ class Feed:
 
     def take(self) -> list[Transitions]:
         """At least one batch while collecting (blocks for it); [] once the budget is spent."""
-        if not self.remote:
-            k = min(self.chunk, self._left())
-            got = [self.pool.grow(k)] if k > 0 else []
-            self.received += sum(len(t) for t in got)
-            return got
         self._refill()
-        got = [t for _, t in self.pool.ready()] if self.pool.pending() else []
+        got = [t for _, t in self.pool.collect()] if self.pool.pending() else []
         self.received += sum(len(t) for t in got)
         self._refill()
         return got
 
     def drain(self) -> list[Transitions]:
         """Everything in flight, refilling nothing: forests then hold exactly what was merged."""
-        got = []
-        while self.remote and self.pool.pending():
-            got += [t for _, t in self.pool.ready()]
+        got = [t for _, t in self.pool.drain()]
         self.received += sum(len(t) for t in got)
         return got
 
@@ -126,9 +119,10 @@ def run_rrt_online(ctx: Context) -> ArmResult:
     saved = ctx.checkpoint.load_loop(ARM) if ctx.checkpoint is not None else None
     s = _start(ctx) if saved is None else _restore(ctx, saved)
     pool = make_pool("rrt", cfg, ctx.seeds.workers(ctx.seeds.tree, ctx.n_workers), weights=s.published[1],
-                     version=s.published[0], goal_on_termination=ctx.spec.goal_on_termination)
-    if s.workers is not None:
-        ckpt.restore_pool(pool, s.workers, s.restarts)
+                     version=s.published[0], goal_on_termination=ctx.spec.goal_on_termination,
+                     on_restart=ctx.restart_events.append)
+    if s.workers is not None:  # each explorer back to its forest and RNG (it already holds the published weights)
+        pool.restore(s.workers, s.restarts)
     feed = Feed(pool, cfg.tree.n_samples, e.grow_chunk, s.received)
     with ctx.bar(cfg.tree.n_samples, "rrt:online env steps") as bar:
         bar.update(s.received)
@@ -142,9 +136,8 @@ def run_rrt_online(ctx: Context) -> ArmResult:
             if evaluated and ctx.checkpoint is not None:
                 _merge(s, feed.drain(), bar)  # forests now hold exactly what the buffer holds
                 s.received = feed.received
-                ckpt.save_online(ctx, ARM, learner=s.learner, buffer=s.buffer, rng=s.rng, published=s.published,
-                                 pool=pool, received=s.received, lag=s.lag, rows=s.rows, t0=s.t0)
-    stats, restarts = pool.stats(), getattr(pool, "restarts", 0)
+                _save(ctx, s, pool)
+    stats, restarts = pool.stats(), pool.restarts
     pool.close()
     warm = e.warmup_steps
     return ArmResult(rows=s.rows, env_steps_by_phase={"warmup": warm, "tree": len(s.buffer) - warm},
@@ -174,6 +167,25 @@ def _learn(ctx: Context, s: _State, pool, due: int) -> bool:
             s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, {**metrics, **s.lag.recent()}))
             evaluated = True
     return evaluated
+
+
+def _save(ctx: Context, s: _State, pool: CollectionPool) -> None:
+    """The loop at this boundary as checkpoint/<arm>.npz (runs/checkpoint.py says what it holds)."""
+    ctx.checkpoint.save_loop(ARM, {
+        "learner": np.frombuffer(s.learner.save(), np.uint8),
+        "buffer": s.buffer.state_dict(),
+        "rng": s.rng.bit_generator.state,
+        "published": {"version": int(s.published[0]), "weights": s.published[1]},
+        "workers": pool.call("get_state"),
+        "restarts": pool.restart_counts,
+        "restart_events": ctx.restart_events,
+        "received": int(s.received),
+        "lag_hist": {str(k): v for k, v in s.lag.hist.items()},
+        "rows": s.rows,
+        "eval_env_steps": int(ctx.evaluator.env_steps),
+        "wall_s": time.perf_counter() - s.t0,
+        "kept": {k: v for k, v in ctx.kept.items() if k.split(":", 1)[0] == ARM},  # its policy so far
+    })
 
 
 def _start(ctx: Context) -> _State:
@@ -209,7 +221,7 @@ def _restore(ctx: Context, saved: dict) -> _State:
         ckpt.replay_rows(ctx.recorder, s.rows)
     ctx.evaluator.env_steps = saved["eval_env_steps"]
     ctx.kept.update(saved.get("kept", {}))  # the selected snapshot so far: the policy file comes out the same
-    RESTARTS.events[:] = saved["restart_events"]
+    ctx.restart_events[:] = saved["restart_events"]
     print(f"[rrt-ray] {ARM}: resuming the online loop from its checkpoint at update {learner.updates}, "
           f"{len(buffer):,} env steps", file=sys.stderr)
     return s

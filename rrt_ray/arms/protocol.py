@@ -28,7 +28,8 @@ from rrt_ray.types import Transitions
 
 def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[Transitions, list[dict]]:
     """Grow n transitions with `kind` collectors (inline or Ray actors), with a progress bar."""
-    pool = make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), **kw)
+    pool = make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), on_restart=ctx.restart_events.append,
+                     **kw)
     chunk = ctx.cfg.explorer.grow_chunk * ctx.n_workers  # each actor grows one grow_chunk per call
     parts = []
     with ctx.bar(n, desc) as bar:
@@ -135,7 +136,8 @@ def run_dqn(ctx: Context) -> ArmResult:
     total = b.dqn_env_steps or cfg.tree.n_samples
     learner = ctx.new_learner(value_target="td")  # standard DQN: graph targets are for fixed pools
     version, weights = learner.get_weights()
-    collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version)
+    collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version,
+                          on_restart=ctx.restart_events.append)
     buffer = UniformReplay(b.dqn_buffer_capacity, ctx.obs_dim, circular=True)
     rng = np.random.default_rng(ctx.seeds.minibatch)
     U = cfg.learner.updates

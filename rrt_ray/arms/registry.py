@@ -15,15 +15,15 @@ from rrt_ray.arms.protocol import run_dqn, run_fixed_buffer, run_rrt_paper
 def run_rllib_dqn(ctx: Context) -> ArmResult:
     # RLlib only when asked for; baselines.rllib_settings: its tuned example, or our dqn arm's settings
     if ctx.cfg.baselines.rllib_settings == "tuned_example":
-        from rrt_ray.arms.rllib_tuned import run_arm
+        from rrt_ray.arms.rllib.tuned import run_arm
     else:
-        from rrt_ray.arms.rllib_baseline import run_arm
+        from rrt_ray.arms.rllib.baseline import run_arm
 
     return run_arm(ctx)
 
 
 def run_rllib_rrt(ctx: Context) -> ArmResult:
-    from rrt_ray.arms.rllib_rrt import run_arm
+    from rrt_ray.arms.rllib.rrt import run_arm
 
     return run_arm(ctx)
 

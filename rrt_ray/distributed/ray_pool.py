@@ -1,10 +1,10 @@
-"""Collection on Ray explorer actors: the InlinePool interface, an async API, and restarts.
+"""Collection on Ray explorer actors: the CollectionPool interface (collect.py), asynchronous, with restarts.
 
 `RayPool` is what `pool.make_pool` returns when explorer.num_actors > 0:
     grow(n) -> Transitions        n split exactly over the live actors, each share one call
     set_weights(version, weights) one ray.put, the same ObjectRef to every actor
     call / restore / stats / close
-    submit(i, n) / ready() / pending()   the online loop's async path (see arms/online.py)
+    submit(i, n) / collect() / drain() / pending()   requests in flight while the learner trains (arms/online.py)
 A dead actor is restarted by Ray (explorer.max_restarts); the driver then re-seeds it
 deterministically, re-syncs it to the current weights, and re-requests the chunk it lost, so
 every transition that reaches the learner arrives exactly once.
@@ -13,32 +13,19 @@ every transition that reaches the learner arrives exactly once.
 from __future__ import annotations
 
 import functools
-import os
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import ray
 from ray.exceptions import ActorDiedError, RayActorError
 
-from rrt_ray.distributed.collect import RESTARTS, split, worker_factory
+from rrt_ray.distributed.collect import CollectionPool, split, worker_factory
+from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.explorer.actor import ExplorerActor, NotBuilt
 from rrt_ray.types import Transitions
-
-
-def ensure_ray() -> bool:
-    """Attach to RAY_ADDRESS if set, else start a local Ray sized to this machine. True if we started it."""
-    if ray.is_initialized():
-        return False
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init()  # a cluster decides its own resources: num_cpus would raise here
-    else:
-        # "local": never attach by accident to another `ray start` on this machine
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        ray.init(address="local", num_cpus=cores, include_dashboard=False)
-    return True
 
 
 def _wait_placed(refs: list, cpus: float, after_s: float = 5.0) -> None:
@@ -70,11 +57,12 @@ class _Slot:
     retired: list[dict] = field(default_factory=list)  # last stats of earlier lives
 
 
-class RayPool:
+class RayPool(CollectionPool):
     def __init__(self, kind: str, cfg, seeds: list[np.random.SeedSequence], weights=None, version: int = 0,
-                 goal_on_termination: bool = True):
-        ensure_ray()
-        self.kind, self.cfg, self.goal = kind, cfg, goal_on_termination
+                 goal_on_termination: bool = True, on_restart: Callable[[dict], None] | None = None):
+        """on_restart(event): told of each actor restart as it happens ({kind, actor, life, time})."""
+        start_ray()
+        self.kind, self.cfg, self.goal, self.on_restart = kind, cfg, goal_on_termination, on_restart
         self.version = int(version)
         self.weights_ref = ray.put(weights) if weights is not None else None
         e = cfg.explorer
@@ -107,7 +95,7 @@ class RayPool:
         """Transitions requested and not yet returned (by slot i, or by all)."""
         return sum(n for j, n, _, _ in self._flight.values() if i is None or j == i)
 
-    def ready(self, timeout: float | None = None) -> list[tuple[int, Transitions]]:
+    def collect(self, timeout: float | None = None) -> list[tuple[int, Transitions]]:
         """(slot, transitions) of every grow that has finished, waiting up to `timeout` for the first."""
         if not self._flight:
             return []
@@ -149,7 +137,8 @@ class RayPool:
             slot.restarts += 1
             if i in self._last_stats:
                 slot.retired.append(self._last_stats.pop(i))
-            RESTARTS.events.append({"kind": self.kind, "actor": i, "life": slot.restarts, "time": time.time()})
+            if self.on_restart is not None:
+                self.on_restart({"kind": self.kind, "actor": i, "life": slot.restarts, "time": time.time()})
             print(f"[rrt-ray] explorer {i} ({self.kind}) died ({type(err).__name__}); Ray is restarting it "
                   f"({slot.restarts}/{limit}). It is re-seeded and re-synced to weights v{self.version}; "
                   f"transitions it had not delivered are grown again, none already merged is lost",
@@ -177,7 +166,7 @@ class RayPool:
         parts: list[tuple[int, int, Transitions]] = []
         seq = 0
         while self._flight:
-            for i, t in self.ready():
+            for i, t in self.collect():
                 parts.append((i, seq, t))
                 seq += 1
         parts.sort(key=lambda p: (p[0], p[1]))  # actor order: the same seeds give the same buffer
@@ -192,12 +181,22 @@ class RayPool:
     def call(self, method: str, *args) -> list:
         return [r for _, r in self._gather([(i, method, args) for i in self.live])]
 
-    def restore(self, states: list[dict]) -> None:
+    def drain(self) -> list[tuple[int, Transitions]]:
+        out = []
+        while self._flight:
+            out += self.collect()
+        return out
+
+    def restore(self, states: list[dict], restarts: list[int] = ()) -> None:
         """Each live actor back to its checkpointed state (one that dies meanwhile is rebuilt, then restored).
-        Its stats are noted at once: a life that dies before its next grow returns still counts its forest."""
+        Its stats are noted at once: a life that dies before its next grow returns still counts its forest.
+        `restarts`: each actor's count at the checkpoint, so a later restart continues its seed sequence."""
+        before = [s.restarts for s in self.slots]
         calls = [(i, "restore", (s,)) for i, s in zip(self.live, states)]
         for i, stats in self._gather(calls, on_shell=True):
             self._last_stats[i] = stats
+        for slot, k, b in zip(self.slots, restarts, before):
+            slot.restarts = int(k) + slot.restarts - b  # deaths during the restore still count
 
     def _gather(self, calls: list[tuple[int, str, tuple]], on_shell: bool = False) -> list[tuple[int, object]]:
         """(slot, result) of the calls, in order; one that meets a restarted actor is retried on its new life,
@@ -228,6 +227,10 @@ class RayPool:
     @property
     def restarts(self) -> int:
         return sum(s.restarts for s in self.slots)
+
+    @property
+    def restart_counts(self) -> list[int]:
+        return [s.restarts for s in self.slots]
 
     def where(self) -> list[dict]:
         return ray.get([self.slots[i].handle.where.remote() for i in self.live])

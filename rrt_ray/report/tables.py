@@ -66,7 +66,7 @@ def buffer_stats(npz: Path, env_id: str, goal_on_termination: bool | None, sha25
                               f"records its sha256)")
         return None
     if sha256 is not None:
-        from rrt_ray.distributed.run_files import file_sha256
+        from rrt_ray.runs.run_files import file_sha256
 
         if file_sha256(npz) != sha256:
             raise ConfigError(f"report: {npz} does not match the sha256 its arm recorded in checkpoint/arms.json "
@@ -124,7 +124,7 @@ def load_run(run_dir: Path) -> list[ArmRun]:
 
 def _recorded_buffers(run_dir: Path) -> dict[str, str]:
     """Each finished arm's buffer digest, from the run's checkpoint (none when it has no readable one)."""
-    from rrt_ray.distributed.checkpoint import read_arms
+    from rrt_ray.runs.checkpoint import read_arms
 
     try:
         arms = read_arms(run_dir / "checkpoint" / "arms.json")

@@ -7,7 +7,6 @@ under its Tune trial directory, so `rrt-ray report` reads sweeps and single runs
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -15,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from rrt_ray.config import ConfigError, build_config
+from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.tune.sweep import load_sweep, trial_name, trial_overrides
 
 REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std", "eval/return_min",
@@ -23,18 +23,6 @@ REPORT_KEYS = ("updates", "env_steps", "wall_s", "eval/return_mean", "eval/retur
 """what each evaluation reports to Tune. Nothing here ranks trials; anything that does (a scheduler, a search
 algorithm, `ResultGrid.get_best_result`, a checkpoint score) should rank on `eval/val_return_mean` (the
 validation seeds), never on `eval/return_mean` (the test seeds it reports)"""
-
-
-def init_ray() -> None:
-    """Attach to a cluster when RAY_ADDRESS is set (jobs, clusters); else start one sized to this machine."""
-    import ray
-
-    if ray.is_initialized():
-        return
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init()
-    else:
-        ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=False)
 
 
 def trainable(params: dict[str, Any]) -> None:
@@ -100,7 +88,7 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     for trial in trials:  # each grid point's sizes, before Ray starts (a sampled search axis keeps the base's)
         check_memory(build_config(base["base"], {**base["fixed"], **trial_overrides(trial)}),
                      hint="lower it in the sweep (each trial runs on one machine)")
-    init_ray()
+    start_ray()
     probe = build_config(base["base"], base["fixed"])
     fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))
     if resume:

@@ -50,7 +50,7 @@ def test_two_actors_grow_disjoint_forests_merged_exactly_once(ray_local):
             pool.submit(i, 150)
         buffer = UniformReplay(600, 4)
         while pool.pending():
-            for _, t in pool.ready():
+            for _, t in pool.collect():
                 buffer.add(t)
         assert len(buffer) == buffer.added == 600
         states = pool.call("get_state")
@@ -180,13 +180,13 @@ def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypat
     restore = ray_pool.RayPool.restore
     killed = []
 
-    def kill_and_restore(self, states):
+    def kill_and_restore(self, states, restarts=()):
         if when == "after":
-            restore(self, states)
+            restore(self, states, restarts)
         killed.append(True)
         ray_local.kill(self.slots[0].handle, no_restart=False)  # Ray restarts it
         if when == "during":
-            restore(self, states)
+            restore(self, states, restarts)
 
     monkeypatch.setattr(ray_pool.RayPool, "restore", kill_and_restore)
     capfd.readouterr()

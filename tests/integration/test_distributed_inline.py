@@ -14,7 +14,7 @@ import pytest
 
 from rrt_ray.arms.run import run
 from rrt_ray.config import build_config
-from rrt_ray.distributed import checkpoint
+from rrt_ray.runs import checkpoint
 from rrt_ray.distributed.ray_pool import restart_seed
 
 REPO = Path(__file__).resolve().parents[2]
@@ -149,7 +149,7 @@ def test_cli_resume_after_sigkill(tmp_path):
 TORN_DRIVER = """
 import io, os, signal, sys
 import numpy as np
-from rrt_ray.distributed import checkpoint
+from rrt_ray.runs import checkpoint
 
 real, writes = np.savez, []
 

@@ -96,7 +96,7 @@ def test_rllib_gets_a_creator_that_imports_the_module(dotted_rooms):
     creator, which imports the module (here one with a dot in its name) wherever RLlib builds the env."""
     from ray.tune.registry import ENV_CREATOR, _global_registry
 
-    from rrt_ray.arms import rllib_baseline as rb
+    from rrt_ray.arms.rllib import baseline as rb
     from rrt_ray.config import build_config
 
     cfg = build_config({"env": {"id": dotted_rooms}})

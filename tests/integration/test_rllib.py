@@ -11,8 +11,8 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from rrt_ray.arms import rllib_baseline as rb
-from rrt_ray.arms import rllib_weights as rw
+from rrt_ray.arms.rllib import baseline as rb
+from rrt_ray.arms.rllib import weights as rw
 from rrt_ray.arms.context import ArmResult
 from rrt_ray.config import build_config
 from rrt_ray.evaluation.evaluate import Evaluator
@@ -68,7 +68,7 @@ def test_plan_approximates_ratios_it_cannot_hit():
 def test_rrt_config_swaps_the_sampler_and_keeps_the_whole_forest():
     from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
-    from rrt_ray.arms import rllib_rrt as rr
+    from rrt_ray.arms.rllib import rrt as rr
 
     cfg = build_config(TINY)
     rl = rr.to_rllib_rrt(cfg, rllib_eval_episodes=2)
@@ -163,7 +163,7 @@ def test_rllib_dqn_divergence_stops_or_warns_like_our_learner(ray_local):
 
 
 def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
-    from rrt_ray.arms import rllib_rrt as rr
+    from rrt_ray.arms.rllib import rrt as rr
 
     cfg = build_config(TINY)
     algo = rr.build_rllib_rrt(cfg)
@@ -223,7 +223,7 @@ def test_the_tuned_examples_dueling_network_folds_into_one_plain_mlp(ray_local):
     folded weights with the per-layer activations (tanh encoder, relu heads)."""
     import torch
 
-    from rrt_ray.arms import rllib_tuned as rt
+    from rrt_ray.arms.rllib import tuned as rt
 
     for env_id, obs_dim, n_actions in (("CartPole-v1", 4, 2), ("Acrobot-v1", 6, 3)):
         algo = rt.tuned_config(build_config({"env": {"id": env_id}}), per_iteration=5).build_algo()
@@ -261,7 +261,7 @@ def test_rllib_dqn_defaults_to_the_tuned_example_at_our_budget(ray_local, tmp_pa
 
 
 def test_the_tuned_example_names_its_source_per_env():
-    from rrt_ray.arms import rllib_tuned as rt
+    from rrt_ray.arms.rllib import tuned as rt
 
     assert "no DQN tuned example" not in rt.tuned_example_for("CartPole-v1")[1]
     for env_id in ("Acrobot-v1", "MountainCar-v0"):

@@ -41,7 +41,7 @@ def finished_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("finished") / "run"
     proc = cli("run", QUICK, *TINY, "--set", "run.arms=[dqn]", "--out", out, cwd=out.parent, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    from rrt_ray.distributed import checkpoint
+    from rrt_ray.runs import checkpoint
 
     checkpoint.save_tree(out / "checkpoint" / "rrt.npz", {"learner": np.arange(64, dtype=np.uint8),
                                                            "rows": [{"updates": 10}], "received": 5})

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rrt_ray.config import Config
-from rrt_ray.distributed import checkpoint
-from rrt_ray.distributed.checkpoint import CorruptCheckpoint
+from rrt_ray.runs import checkpoint
+from rrt_ray.runs.checkpoint import CorruptCheckpoint
 
 
 def test_npz_round_trip_and_every_kind_of_damage(tmp_path):

@@ -39,7 +39,7 @@ LAYERS = [
     ["rrt_ray.tree", "rrt_ray.buffer", "rrt_ray.learner"],
     ["rrt_ray.explorer"],
     ["rrt_ray.evaluation"],
-    ["rrt_ray.distributed"],
+    ["rrt_ray.runs", "rrt_ray.distributed"],
     ["rrt_ray.arms"],
     ["rrt_ray.tune"],
     ["rrt_ray.report"],

@@ -206,7 +206,7 @@ def test_input_norm_changes_learning_not_the_function_class():
 
 
 def test_rllib_arm_records_the_options_it_cannot_replicate():
-    from rrt_ray.arms.rllib_baseline import not_replicated
+    from rrt_ray.arms.rllib.baseline import not_replicated
 
     assert not_replicated(Config()) == []
     cfg = Config(network={"input_norm": "obs_bounds"}, learner={"clip_targets": True})

@@ -1,5 +1,5 @@
 """RLlib's own DQN configured as our `dqn` arm (arm `rllib_dqn` with baselines.rllib_settings `ours`; the
-default `tuned_example` is in rllib_tuned.py), scored by our evaluator.
+default `tuned_example` is in tuned.py), scored by our evaluator.
 
     to_rllib(cfg)            our Config -> ray.rllib DQNConfig (the table is in docs/rllib.md)
     field_mapping(cfg, rl)   each mapped field as (ours, in RLlib units) vs (read back from RLlib)
@@ -8,13 +8,12 @@ default `tuned_example` is in rllib_tuned.py), scored by our evaluator.
                              `rrt_ray.evaluation.evaluate.Evaluator`
 
 RLlib counts in sampled env steps where we count gradient updates; `Plan` does the conversion.
-Weights are mapped in `rllib_weights.py` and the env is built in `rllib_env.py`; they, this module, `rllib_tuned.py`
-and `rllib_rrt.py` alone import RLlib.
+Weights are mapped in `weights.py` and the env is built in `env.py`; they, this module, `tuned.py`
+and `rrt.py` alone import RLlib.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import asdict, dataclass
 from fractions import Fraction
@@ -24,10 +23,11 @@ import numpy as np
 import torch
 
 from rrt_ray.arms.context import ArmResult
-from rrt_ray.arms.rllib_weights import (MODULE_ID, initial_weights, learner_weights, load_weights, q_mapping_error,
+from rrt_ray.arms.rllib.weights import (MODULE_ID, initial_weights, learner_weights, load_weights, q_mapping_error,
                                         replay_contents, seed_replay)
-from rrt_ray.arms.rllib_env import PublicCodeShaping, rllib_env as _env  # noqa: F401 (tests use rb.*)
+from rrt_ray.arms.rllib.env import PublicCodeShaping, rllib_env as _env  # noqa: F401 (tests use rb.*)
 from rrt_ray.config import Config, ConfigError
+from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.envs import make_env
 from rrt_ray.errors import DivergenceError
 from rrt_ray.evaluation.evaluate import Evaluator
@@ -89,7 +89,7 @@ def epsilon_schedule(cfg: Config, total_env_steps: int) -> list[tuple[float, flo
 
 # -- the config ------------------------------------------------------------------------------------
 def rllib_dqn_config(cfg: Config, plan: Plan, *, buffer_capacity: int, epsilon, rllib_eval_episodes: int = 0):
-    """The DQNConfig both RLlib arms share; `to_rllib` and `rllib_rrt.to_rllib_rrt` fill in the rest."""
+    """The DQNConfig both RLlib arms share; `to_rllib` and `rrt.to_rllib_rrt` fill in the rest."""
     from ray.rllib.algorithms.dqn import DQNConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
@@ -173,16 +173,6 @@ def field_mapping(cfg: Config, rl, plan: Plan | None = None, *, buffer_capacity:
 
 
 # -- the shared loop -------------------------------------------------------------------------------
-def ensure_ray() -> None:
-    import ray
-
-    if not ray.is_initialized():
-        if os.environ.get("RAY_ADDRESS"):
-            ray.init()
-        else:
-            ray.init(num_cpus=2, include_dashboard=False)
-
-
 def _get(d: dict, *keys, default=None):
     for k in keys:
         if not isinstance(d, dict) or k not in d:
@@ -276,7 +266,7 @@ def run_rllib_dqn(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None,
     rllib_eval_episodes > 0 also runs RLlib's own greedy evaluation each iteration (reported as
     `rllib/episode_return_mean`; it costs that many extra episodes per row).
     """
-    ensure_ray()
+    start_ray()
     torch.set_num_threads(1)  # as arms.context.Context: the driver shares the cores
     t0 = time.perf_counter()
     plan = dqn_plan(cfg)

@@ -28,10 +28,11 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
-from rrt_ray.arms import rllib_baseline as rb
-from rrt_ray.arms import rllib_weights as rw
+from rrt_ray.arms.rllib import baseline as rb
+from rrt_ray.arms.rllib import weights as rw
 from rrt_ray.arms.context import ArmResult, Seeds
 from rrt_ray.config import Config
+from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.explorer import Explorer
 
@@ -156,7 +157,7 @@ def to_rllib_rrt(cfg: Config, *, rllib_eval_episodes: int = 0):
 
 def build_rllib_rrt(cfg: Config, *, rllib_eval_episodes: int = 0):
     """The algorithm with our initial weights loaded (for run_rllib_rrt and tests)."""
-    rb.ensure_ray()
+    start_ray()
     probe = make_env(cfg.env)
     algo = to_rllib_rrt(cfg, rllib_eval_episodes=rllib_eval_episodes).build_algo()
     rw.load_weights(algo, rw.initial_weights(cfg, probe.obs_dim, probe.n_actions))

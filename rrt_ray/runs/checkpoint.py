@@ -20,7 +20,6 @@ import hashlib
 import json
 import os
 import shutil
-import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from rrt_ray.config import ConfigError
-from rrt_ray.distributed.collect import RESTARTS
-from rrt_ray.distributed.run_files import check_buffers, check_rows, file_sha256  # noqa: F401 (re-exported)
+from rrt_ray.runs.run_files import check_buffers, check_rows, file_sha256  # noqa: F401 (re-exported)
 from rrt_ray.evaluation.policy import PolicyError, digest_arrays, read_policy
 from rrt_ray.evaluation.results import atomic_write
 
@@ -377,34 +375,3 @@ def replay_rows(recorder, rows: list[dict]) -> None:
             recorder.log(row)
     finally:
         recorder.on_row = on_row
-
-
-# -- the online loop's state -----------------------------------------------------------------------
-def save_online(ctx, arm: str, *, learner, buffer, rng, published, pool, received: int, lag, rows, t0: float) -> None:
-    ctx.checkpoint.save_loop(arm, {
-        "learner": np.frombuffer(learner.save(), np.uint8),
-        "buffer": buffer.state_dict(),
-        "rng": rng.bit_generator.state,
-        "published": {"version": int(published[0]), "weights": published[1]},
-        "workers": pool.call("get_state"),
-        "restarts": [s.restarts for s in getattr(pool, "slots", [])],
-        "restart_events": RESTARTS.events,
-        "received": int(received),
-        "lag_hist": {str(k): v for k, v in lag.hist.items()},
-        "rows": rows,
-        "eval_env_steps": int(ctx.evaluator.env_steps),
-        "wall_s": time.perf_counter() - t0,
-        "kept": {k: v for k, v in ctx.kept.items() if k.split(":", 1)[0] == arm},  # its policy so far
-    })
-
-
-def restore_pool(pool, workers: list[dict], restarts: list[int]) -> None:
-    """Each explorer back to its checkpointed forest and RNG (it already holds the published weights)."""
-    slots = getattr(pool, "slots", [])
-    before = [s.restarts for s in slots]
-    pool.restore(workers)
-    for slot, k, b in zip(slots, restarts, before):
-        # a later restart continues the deterministic seed sequence; deaths during the restore still count
-        slot.restarts = int(k) + slot.restarts - b
-
-

@@ -6,7 +6,7 @@
     tuned_config(cfg)            the DQNConfig: those settings, RLlib's defaults for the rest, the standard env
     run_tuned(cfg, ...)          train until the env-step budget; a row at every evaluation mark
 
-The tuned example's network is dueling (a tanh encoder, relu heads); `rllib_weights.dueling_to_qnetwork`
+The tuned example's network is dueling (a tanh encoder, relu heads); `weights.dueling_to_qnetwork`
 folds it into one plain MLP, which our evaluator scores with one activation per hidden layer.
 """
 
@@ -20,10 +20,11 @@ import numpy as np
 import torch
 
 from rrt_ray.arms.context import ArmResult
-from rrt_ray.arms.rllib_baseline import NEVER, Plan, ensure_ray, not_replicated, train_and_evaluate
-from rrt_ray.arms.rllib_env import rllib_env
-from rrt_ray.arms.rllib_weights import MODULE_ID, dueling_to_qnetwork, module_q_values, replay_contents, seed_replay
+from rrt_ray.arms.rllib.baseline import NEVER, Plan, not_replicated, train_and_evaluate
+from rrt_ray.arms.rllib.env import rllib_env
+from rrt_ray.arms.rllib.weights import MODULE_ID, dueling_to_qnetwork, module_q_values, replay_contents, seed_replay
 from rrt_ray.config import Config, EnvConfig
+from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.envs import make_env
 from rrt_ray.errors import DivergenceError
 from rrt_ray.evaluation.evaluate import Evaluator
@@ -102,7 +103,7 @@ def run_tuned(cfg: Config, on_eval: Optional[Callable[[dict], None]] = None, *, 
               on_divergence: Optional[Callable[[DivergenceError], None]] = None) -> ArmResult:
     """Arm `rllib_dqn` with RLlib's tuned-example settings: RLlib's own initial weights, network, replay and
     schedule; our env-step budget, evaluator (its activations per layer) and validation selection."""
-    ensure_ray()
+    start_ray()
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     settings, source = tuned_example_for(cfg.env.id)
