@@ -1,6 +1,6 @@
 """Cheap measurements of a forest before any learning sweep: does the search collapse, what does it cover?
 
-    python benchmarks/tree_diagnostics.py configs/cartpole_quick.yaml [--set tree.score_dtype=float64 ...]
+    python benchmarks/tree_diagnostics.py configs/cartpole_quick.yaml [--set tree.search=kdtree ...]
 
 Grows the rrt arm's forest exactly as the paper protocol does (the guide first, when the metric needs
 one and guide.pool_size > 0) and prints: the share of nearest searches that ended in a tie and the

@@ -88,29 +88,27 @@ def recall(ex: Explorer, n_targets: int = 300) -> tuple[float, float]:
     scan_hits = f64_hits = 0
     targets = ex._targets[:n_targets]
     for t in targets:
-        q = f._query
-        q[:-1] = t
-        q[:-1] *= f.scale
-        scores = f.key[: f.n_nodes] @ q
+        scores = f.scores(t)
         pick = f.index.ties(f, t)[0]
         scan_hits += scores[pick] == scores.max()
         t64 = t.astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
-            m = guidance.cosine(feats, t64[None]) if f.metric in guidance.COSINE else -((feats - t64) ** 2).sum(1)
+            m = guidance.cosine(feats, t64[None]) if f.metric == "cosine_softmax_q" else -((feats - t64) ** 2).sum(1)
         m[~valid] = -np.inf
         f64_hits += m[pick] >= m.max() - 1e-12 * (1 + abs(m.max()))
     return scan_hits / len(targets), f64_hits / len(targets)
 
 
 def reembed_s(ex: Explorer, obs_dim: int, n_actions: int) -> tuple[float, float]:
-    """(seconds of set_weights: one forward over every node + re-keying, seconds of the index rebuild)."""
+    """(seconds of set_weights: one forward over every node + re-keying, seconds of the first search after it:
+    the index rebuild)."""
     weights = QNetwork(obs_dim, n_actions, [256, 256]).get_weights()
     t = time.perf_counter()
     ex.set_weights(ex.version + 1, weights)
     forward = time.perf_counter() - t
+    ex._refill_targets()
     t = time.perf_counter()
-    if ex.forest.index is not None:
-        ex.forest.index.update(ex.forest)
+    ex.forest.nearest_many(ex._targets[:1], ex.rng)
     return forward, time.perf_counter() - t
 
 

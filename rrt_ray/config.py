@@ -158,14 +158,11 @@ class TreeConfig(_Section):
     """K: steps per rollout from the nearest node"""
     temperature: float = Field(default=1.0, gt=0)
     """tau of the rollout policy softmax(Q / tau); node features stay softmax(Q) (the paper)"""
-    metric: Literal["cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state"] = "cosine_softmax_q"
-    """nearest-node similarity: cosine of softmax-Q (the paper), cosine of log-softmax-Q (float64, no saturation
-    ties), Euclidean in Q, or Euclidean in the state normalised by the bounds (classic RRT; needs no guide)"""
-    target: Literal["uniform_state", "simplex", "reachable_box"] = "uniform_state"
-    """random target: a uniform hidden state inside the bounds (paper), a uniform point of the softmax simplex,
-    or a uniform state inside the forest's own bounding box widened by target_margin (follows what it can reach)"""
-    target_margin: float = Field(default=0.1, ge=0, allow_inf_nan=False)
-    """reachable_box: widen the forest's box by this share of the env bounds' span on each side"""
+    metric: Literal["cosine_softmax_q", "euclidean_state"] = "cosine_softmax_q"
+    """nearest-node similarity: cosine of softmax-Q (the paper), or Euclidean in the state normalised by the
+    bounds (classic RRT; needs no guide)"""
+    target: Literal["uniform_state"] = "uniform_state"
+    """random target: a uniform hidden state inside the bounds (the paper)"""
     expand: Literal["one", "all"] = "one"
     """one = each rollout step tries one untried action (the paper); all = every untried action of the node,
     each from the restored state and counted as an env step (counterfactual actions for the learner)"""
@@ -174,10 +171,6 @@ class TreeConfig(_Section):
     skip = kept as a transition, never expanded, and its rollout ends there (a graph search's closed set: in a
     discrete env every rollout then reaches new states, and once every node is exhausted the forest resets a
     fresh root, so the roots follow the budget). No effect where states never repeat exactly"""
-    tie_break: Literal["random", "lowest_index"] = "random"
-    """equal best scores: a uniform pick, or the oldest node (argmax alone; grows the forest oldest-node-first)"""
-    score_dtype: Literal["float32", "float64"] = "float32"
-    """precision of the nearest-node scores; float64 keeps nodes with saturated softmax-Q apart"""
     n_roots: int = Field(default=1, ge=1)
     """root states per forest, from env.reset with spawned seeds"""
     rollout_batch: int = Field(default=1, ge=1)
@@ -185,16 +178,9 @@ class TreeConfig(_Section):
     target_batch: int = Field(default=1024, ge=1)
     """random targets drawn and embedded per batch (one batched Q forward)"""
     search: Literal["exact", "kdtree"] = "exact"
-    """nearest-node search: exact = a scan of every node per search (the reference); kdtree = the same node
-    (same float64 best score, same tie set, same random pick), sublinear in N: a compiled k-d tree"""
-
-    @model_validator(mode="after")
-    def _target_fits_metric(self):
-        if self.target == "simplex" and self.metric != "cosine_softmax_q":
-            raise ValueError(
-                f"tree.target='simplex' needs tree.metric='cosine_softmax_q' (got {self.metric!r})"
-            )
-        return self
+    """nearest-node search: exact = a float32 scan of every node per search (the reference); kdtree = the
+    float64 nearest node (the scan's node, tie set and random pick wherever float32 tells the scores apart),
+    sublinear in N: a compiled k-d tree. Ties are always broken uniformly at random"""
 
 
 class BaselineConfig(_Section):

@@ -35,11 +35,10 @@ def _transition_bytes(obs_dim: int) -> int:
 
 
 def _forest_bytes_per_node(cfg: Config, state_dim: int, obs_dim: int, n_actions: int) -> int:
-    # tree.Forest: state float64, obs float32, probs float32, key (feat + 1) of score_dtype, tried bools, and
+    # tree.Forest: state float64, obs float32, probs float32, key (feat + 1) float32, tried bools, and
     # parent/elapsed/depth/version/root int32, action int16, reward float32, terminated/truncated bools
     feat = state_dim if cfg.tree.metric == "euclidean_state" else n_actions
-    score = 8 if cfg.tree.score_dtype == "float64" else 4
-    return 8 * state_dim + 4 * obs_dim + 4 * n_actions + (feat + 1) * score + n_actions + 5 * 4 + 2 + 4 + 2
+    return 8 * state_dim + 4 * obs_dim + 4 * n_actions + (feat + 1) * 4 + n_actions + 5 * 4 + 2 + 4 + 2
 
 
 def estimate(cfg: Config, *, state_dim: int, obs_dim: int, n_actions: int) -> list[Part]:

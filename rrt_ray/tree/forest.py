@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrt_ray.tree import guidance
-from rrt_ray.tree.index import KDTreeIndex
+from rrt_ray.tree import guidance, step_kernels
+from rrt_ray.tree.index import ExactScan, KDTreeIndex, NearestIndex
 from rrt_ray.types import Transitions
 
 SEARCHES = ("exact", "kdtree")
@@ -21,7 +21,7 @@ _GROWN = ("state", "obs", "probs", "key", "parent", "action", "reward", "termina
 
 class Forest:
     def __init__(self, *, state_dim: int, obs_dim: int, n_actions: int, metric: str, capacity: int = 1024,
-                 score_dtype: str = "float32", id_base: int = 0, search: str = "exact",
+                 id_base: int = 0, search: str = "exact",
                  skip_revisits: bool = False):
         if metric not in guidance.METRICS:
             raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(guidance.METRICS)}")
@@ -37,7 +37,7 @@ class Forest:
         self.obs = np.zeros((cap, obs_dim), np.float32)
         self.probs = np.zeros((cap, n_actions), np.float32)  # softmax(Q/tau): rollout policy
         # search key = [feature, -bias]: score = key @ [scale * q, 1]
-        self.key = np.zeros((cap, self.feat_dim + 1), np.dtype(score_dtype))
+        self.key = np.zeros((cap, self.feat_dim + 1), np.float32)
         self.parent = np.full(cap, -1, np.int32)
         self.action = np.full(cap, -1, np.int16)
         self.reward = np.zeros(cap, np.float32)
@@ -54,7 +54,6 @@ class Forest:
         self.n_roots = 0
         self._query = np.zeros(self.feat_dim + 1, self.key.dtype)
         self._query[-1] = 1.0
-        self._hidden: list[tuple[np.ndarray, np.ndarray]] = []  # (nodes, their saved key rows) while hidden
         self._row = np.dtype((np.void, self.state.itemsize * state_dim))  # a state as one sortable value
         self._distinct = np.zeros(0, self._row)  # the distinct states of nodes [0, _distinct_upto), sorted
         self._distinct_upto = 0
@@ -63,8 +62,8 @@ class Forest:
         self.tie_size_sum = 0
         # exact: one scan of every key per search (the reference); kdtree: the same answer, sublinear (index.py)
         self.search = search
-        self.index = KDTreeIndex(feat_dim=self.feat_dim, cosine=metric in guidance.COSINE) \
-            if search == "kdtree" else None
+        self.index: NearestIndex = KDTreeIndex(feat_dim=self.feat_dim, cosine=metric == "cosine_softmax_q") \
+            if search == "kdtree" else ExactScan()
 
     # -- growth ------------------------------------------------------------------------------
     @property
@@ -75,28 +74,22 @@ class Forest:
     def n_transitions(self) -> int:
         return self.n_nodes - self.n_roots
 
-    def _reserve(self) -> int:
-        i = self.n_nodes
-        if i == self.capacity:
-            new = 2 * self.capacity
+    def _reserve(self, k: int) -> int:
+        """The first index of k new nodes (capacity doubled as often as needed)."""
+        first = self.n_nodes
+        if first + k > self.capacity:
+            new = self.capacity
+            while first + k > new:
+                new *= 2
             for name in _GROWN:
                 old = getattr(self, name)
                 grown = np.zeros((new,) + old.shape[1:], old.dtype)
                 if name in ("parent", "action"):
                     grown.fill(-1)
-                grown[:i] = old
+                grown[:first] = old[:first]
                 setattr(self, name, grown)
-        self.n_nodes = i + 1
-        return i
-
-    def _reserve_many(self, k: int) -> np.ndarray:
-        """Indices of k new nodes (capacity doubled as often as needed)."""
-        first = self.n_nodes
-        while first + k > self.capacity:
-            self.n_nodes = self.capacity
-            self._reserve()
         self.n_nodes = first + k
-        return np.arange(first, first + k)
+        return first
 
     def _set_key(self, i: int, feature: np.ndarray) -> None:
         row = self.key[i]
@@ -108,7 +101,7 @@ class Forest:
         self.key[i, -1] = -guidance.INVALID_BIAS
 
     def add_root(self, state, obs, probs, feature, version: int = 0) -> int:
-        i = self._reserve()
+        i = self._reserve(1)
         self.state[i], self.obs[i], self.probs[i] = state, obs, probs
         self.root[i] = self.n_roots
         self.version[i] = version
@@ -131,61 +124,21 @@ class Forest:
             else:
                 self._known.add(b)
 
-    def add_child(self, parent: int, action: int, state, obs, reward: float, terminated: bool,
-                  truncated: bool, probs, feature, version: int) -> int:
-        i = self._reserve()
-        self.state[i] = state
-        self.obs[i] = obs
-        self.probs[i] = probs
-        self.parent[i] = parent
-        self.action[i] = action
-        self.reward[i] = reward
-        self.terminated[i] = terminated
-        self.truncated[i] = truncated
-        self.elapsed[i] = self.elapsed[parent] + 1
-        self.depth[i] = self.depth[parent] + 1
-        self.root[i] = self.root[parent]
-        self.version[i] = version
-        if terminated or truncated:
-            self._invalidate(i)
-        else:
-            self._set_key(i, feature)
-        self._mark_revisits(np.array([i]))
-        tried = self.tried[parent]
-        tried[action] = True
-        if tried.all():
-            self._invalidate(parent)
-        return i
-
     def add_children(self, parents: np.ndarray, actions: np.ndarray, states, obs, rewards, terminated,
                      truncated, probs, features, version: int) -> np.ndarray:
-        """`add_child` for k edges at once (the lockstep path); a parent may appear more than once
+        """k edges parents[j] --actions[j]--> a new node; a parent may appear more than once
         (tree.expand = all), a new child is never a parent here. Returns the children's indices."""
-        idx = self._reserve_many(len(parents))
-        self.state[idx] = states
-        self.obs[idx] = obs
-        self.probs[idx] = probs
-        self.parent[idx] = parents
-        self.action[idx] = actions
-        self.reward[idx] = rewards
-        self.terminated[idx] = terminated
-        self.truncated[idx] = truncated
-        self.elapsed[idx] = self.elapsed[parents] + 1
-        self.depth[idx] = self.depth[parents] + 1
-        self.root[idx] = self.root[parents]
-        self.version[idx] = version
-        key = self.key[idx]
-        key[:, :-1] = features
-        key[:, -1] = -(key[:, :-1] * key[:, :-1]).sum(1) if self._sq_bias else 0.0
-        ended = np.asarray(terminated) | np.asarray(truncated)
-        key[ended] = 0.0
-        key[ended, -1] = -guidance.INVALID_BIAS
-        self.key[idx] = key
+        k = len(parents)
+        first = self._reserve(k)
+        new = slice(first, first + k)
+        self.state[new] = states
+        self.obs[new] = obs
+        self.probs[new] = probs
+        step_kernels.link(first, parents, actions, rewards, terminated, truncated, features, version, self._sq_bias,
+                          guidance.INVALID_BIAS, self.parent, self.action, self.reward, self.terminated,
+                          self.truncated, self.elapsed, self.depth, self.root, self.version, self.tried, self.key)
+        idx = np.arange(first, first + k)
         self._mark_revisits(idx)
-        self.tried[parents, actions] = True
-        full = parents[self.tried[parents].all(axis=1)]
-        self.key[full] = 0.0
-        self.key[full, -1] = -guidance.INVALID_BIAS
         return idx
 
     # -- search ------------------------------------------------------------------------------
@@ -194,57 +147,23 @@ class Forest:
         s = slice(start, stop)
         return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1) | self.revisit[s])
 
-    def hide(self, nodes) -> None:
-        """Make valid nodes lose every exact-scan search until `unhide` (the lockstep path's rollouts in
-        progress). The kdtree search takes them as `nearest_many(..., exclude=)` instead: it reads a key's
-        validity as final (an invalid node leaves the tree for good), so keys must stay true."""
-        if self.index is not None:
-            raise RuntimeError("Forest.hide is for tree.search=exact; with the index pass exclude= to nearest_many")
-        nodes = np.asarray(nodes, np.int64)
-        if nodes.size:
-            self._hidden.append((nodes, self.key[nodes].copy()))
-            self.key[nodes] = 0.0
-            self.key[nodes, -1] = -guidance.INVALID_BIAS
+    def scores(self, target_feature: np.ndarray) -> np.ndarray:
+        """Every node's float32 score against the target (the exact scan's; invalid nodes ~ -1e30)."""
+        q = self._query
+        q[:-1] = target_feature
+        q[:-1] *= self.scale
+        return self.key[: self.n_nodes] @ q
 
-    def unhide(self) -> None:
-        while self._hidden:
-            nodes, saved = self._hidden.pop()
-            self.key[nodes] = saved
-
-    def nearest(self, target_feature: np.ndarray, rng: np.random.Generator | None = None) -> int:
-        """Index of the valid node that maximises the metric's score against the target, or -1.
+    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator, exclude=()) -> list[int]:
+        """The valid node that maximises the metric's score against each target in turn, never a node in
+        `exclude` nor one picked for an earlier target; stops before the first target that has no valid node
+        left (the caller adds a root), so the list may be shorter than the targets (tree.search: index.py).
 
         Equal best scores are broken uniformly at random with `rng` (argmax alone would take the
         oldest node, and saturated features tie often: the forest then grows oldest-node-first).
         """
-        if self.index is not None:
-            got = self.nearest_many(np.asarray(target_feature)[None], rng)
-            return got[0] if got else -1
-        q = self._query
-        q[:-1] = target_feature
-        q[:-1] *= self.scale
-        scores = self.key[: self.n_nodes] @ q
-        i = int(scores.argmax())
-        best = scores[i]
-        if best <= -1e29:
-            return -1
-        self.searches += 1
-        if rng is not None:
-            tied = np.flatnonzero(scores == best)
-            if tied.size > 1:
-                self.tied_searches += 1
-                self.tie_size_sum += tied.size
-                i = int(tied[rng.integers(tied.size)])
-        return i
-
-    def nearest_many(self, targets: np.ndarray, rng: np.random.Generator | None, exclude=()) -> list[int]:
-        """tree.search = kdtree: `nearest` for each target in turn, never a node in `exclude` nor one picked
-        for the targets before it (the lockstep path's distinct start nodes); stops before the first target
-        that has no valid node left (the caller adds a root), so the list may be shorter than the targets."""
 
         def tie_break(tied: np.ndarray) -> int:
-            if rng is None:
-                return int(tied[0])  # the lowest index: argmax's pick
             self.tied_searches += 1
             self.tie_size_sum += tied.size
             return int(tied[rng.integers(tied.size)])
@@ -266,8 +185,7 @@ class Forest:
         invalid = ~self.valid_mask()
         self.key[:n][invalid] = 0.0
         self.key[:n, -1][invalid] = -guidance.INVALID_BIAS
-        if self.index is not None:
-            self.index.reset()
+        self.index.reset()
 
     # -- export ------------------------------------------------------------------------------
     def transitions(self, start: int = 0, stop: int | None = None) -> Transitions:
@@ -329,9 +247,9 @@ class Forest:
         return len(self._distinct)
 
     def nbytes(self) -> int:
-        """Bytes of the node arrays (the first n_nodes rows) and of the search index, if any."""
+        """Bytes of the node arrays (the first n_nodes rows) and of the search index."""
         arrays = sum(getattr(self, name)[: self.n_nodes].nbytes for name in _GROWN) + self._distinct.nbytes
-        return arrays + (self.index.nbytes() if self.index is not None else 0)
+        return arrays + self.index.nbytes()
 
     def state_dict(self) -> dict[str, np.ndarray]:
         d = {name: getattr(self, name)[: self.n_nodes].copy() for name in _GROWN}
@@ -341,9 +259,8 @@ class Forest:
 
     def load_state_dict(self, d: dict[str, np.ndarray]) -> None:
         n = int(d["state"].shape[0])
-        while self.capacity < n:
-            self.n_nodes = self.capacity
-            self._reserve()
+        self.n_nodes = 0
+        self._reserve(n)
         for name in _GROWN:
             if name in d or name != "revisit":  # checkpoints from before skip_revisits have no revisit flags
                 getattr(self, name)[:n] = d[name]
@@ -353,5 +270,4 @@ class Forest:
             self._known = {row.tobytes() for row in np.ascontiguousarray(self.state[:n] + 0.0)}
         if "search_counts" in d:
             self.searches, self.tied_searches, self.tie_size_sum = (int(v) for v in d["search_counts"])
-        if self.index is not None:
-            self.index.reset()
+        self.index.reset()

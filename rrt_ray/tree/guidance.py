@@ -2,22 +2,15 @@
 
 The search maximises  score(i) = scale * <f_i, q> - bias_i  over valid nodes, which covers
   cosine_softmax_q : f = softmax(Q) / |.|,      scale 1, bias 0            (the paper)
-  cosine_log_softmax_q : f = log softmax(Q) / |.|, in float64: never saturates, so nodes whose
-                     softmax rounds to one-hot stay apart (the paper's cosine ties 70 % of searches)
-  euclidean_q      : f = Q,                    scale 2, bias |f|^2        (argmin |f - q|)
   euclidean_state  : f = (s - low)/(high-low), scale 2, bias |f|^2        (classic RRT)
 Invalid nodes get f = 0 and a huge bias, so they can never win.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-METRICS = ("cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state")
-COSINE = ("cosine_softmax_q", "cosine_log_softmax_q")
-TARGETS = ("uniform_state", "simplex")
+METRICS = ("cosine_softmax_q", "euclidean_state")
 INVALID_BIAS = np.float32(1e30)
 
 
@@ -40,53 +33,23 @@ def feature_dim(metric: str, n_actions: int, state_dim: int) -> int:
     return state_dim if metric == "euclidean_state" else n_actions
 
 
-def features(metric: str, q: np.ndarray | None, probs: np.ndarray | None, states: np.ndarray | None, low=None, high=None) -> np.ndarray:
+def features(metric: str, q: np.ndarray | None, states: np.ndarray | None, low=None, high=None) -> np.ndarray:
     """Node (or target) features for `metric`, one row per input row.
 
     The cosine feature is softmax(Q) itself (the paper), whatever the rollout temperature: a high tau
     flattens the rollout's action choice without flattening the geometry nodes are compared in.
-    `probs` is used only when there is no Q (simplex targets are already points of the simplex).
     """
     if metric == "cosine_softmax_q":
-        p = softmax(q) if q is not None else np.asarray(probs, np.float32)
+        p = softmax(q)
         return p / np.sqrt((p * p).sum(axis=-1, keepdims=True))
-    if metric == "cosine_log_softmax_q":
-        z = np.asarray(q, np.float64)
-        z = z - z.max(axis=-1, keepdims=True)
-        z -= np.log(np.exp(z).sum(axis=-1, keepdims=True))
-        return z / np.sqrt((z * z).sum(axis=-1, keepdims=True))
-    if metric == "euclidean_q":
-        return np.asarray(q, np.float32)
     if metric == "euclidean_state":
         return ((np.asarray(states) - low) / (high - low)).astype(np.float32)
     raise ValueError(f"tree.metric={metric!r}: allowed {', '.join(METRICS)}")
 
 
-def embed_row(q: list[float], state: list[float], metric: str, temperature: float,
-              low: list[float], span: list[float]) -> tuple[list[float], list[float]]:
-    """(softmax(Q/tau), feature) of one node in plain floats; equals softmax()/features() row-wise."""
-    m = max(q)
-    e = [math.exp((v - m) / temperature) for v in q]
-    z = sum(e)
-    probs = [v / z for v in e]
-    if metric == "cosine_softmax_q":
-        if temperature != 1.0:  # the feature is softmax(Q) at tau = 1 (see features())
-            e = [math.exp(v - m) for v in q]
-        norm = math.sqrt(sum(v * v for v in e))  # softmax's normaliser cancels in the unit vector
-        return probs, [v / norm for v in e]
-    if metric == "cosine_log_softmax_q":
-        lse = math.log(sum(math.exp(v - m) for v in q))
-        z = [v - m - lse for v in q]
-        norm = math.sqrt(sum(v * v for v in z))
-        return probs, [v / norm for v in z]
-    if metric == "euclidean_q":
-        return probs, q
-    return probs, [(s - lo) / sp for s, lo, sp in zip(state, low, span)]
-
-
 def score_params(metric: str) -> tuple[float, bool]:
     """(scale, uses_sq_norm_bias) for the unified score."""
-    return (1.0, False) if metric in COSINE else (2.0, True)
+    return (1.0, False) if metric == "cosine_softmax_q" else (2.0, True)
 
 
 def brute_force_nearest(metric: str, node_feats: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
@@ -96,6 +59,6 @@ def brute_force_nearest(metric: str, node_feats: np.ndarray, valid: np.ndarray, 
         return -1
     f = node_feats[idx].astype(np.float64)
     t = np.asarray(target, np.float64)
-    if metric in COSINE:
+    if metric == "cosine_softmax_q":
         return int(idx[np.argmax(cosine(f, t[None, :]))])
     return int(idx[np.argmin(((f - t) ** 2).sum(-1))])

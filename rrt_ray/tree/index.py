@@ -1,29 +1,67 @@
-"""A sublinear nearest-node search for the forest (tree.search = kdtree): exact in float64.
+"""The forest's nearest-node search (tree.search), one interface with two implementations.
 
-It returns what `guidance.brute_force_nearest` returns, with its ties: the valid node of highest
-float64 score, where the score is the cosine of the angle (cosine metrics) or 2 <f, t> - |f|^2 =
-|t|^2 - |f - t|^2 (Euclidean metrics), so in every metric the best node is the nearest point in a
-Euclidean space: unit vectors f / |f| for the cosine metrics, the features themselves otherwise.
-Equal best scores (equal features) tie and are broken by the caller (the forest's tie-break). With
-`tree.score_dtype: float64` this is the exact scan's answer for the Euclidean metrics and the
-log-softmax cosine (tested: identical forests); a float32 scan rounds scores that differ by less
-than ~1e-7 to the same value (or to the wrong order), and the index then gives the float64 nearest.
+`NearestIndex.nearest_many(forest, targets, tie_break, exclude)`: for each target in turn, the valid node of
+best score, never one in `exclude` nor one picked for an earlier target (a lockstep batch's distinct start
+nodes); a tie among several nodes goes to tie_break(tied) -> node (the forest's random generator). It stops
+before the first target that has no valid node left (the caller adds a root), so the list may be shorter.
+
+ExactScan (exact) scores every node per search in the keys' float32: the reference, O(N) a search.
+
+KDTreeIndex (kdtree) is sublinear and exact in float64: it returns what `guidance.brute_force_nearest`
+returns, with its ties: the valid node of highest float64 score, where the score is the cosine of the angle
+(cosine_softmax_q) or 2 <f, t> - |f|^2 = |t|^2 - |f - t|^2 (euclidean_state), so in both metrics the best node
+is the nearest point in a Euclidean space: unit vectors f / |f| for the cosine, the features themselves
+otherwise. Equal best scores (equal features) tie. Where float32 rounds scores that differ by less than
+~1e-7 to the same value (or to the wrong order), the exact scan ties (or errs) and the index gives the
+float64 nearest; elsewhere both give the same node, tie set and random pick (tested: identical forests).
 
 The structure is one dynamic k-d tree, compiled with numba (kdtree.py): new nodes are inserted as the
 forest grows, nodes the forest invalidates later leave it lazily, and a re-embedding (new weights) or a
-restore rebuilds it. Searches run in batches: `nearest_many` answers the lockstep path's several rollout
-starts in one compiled call, excluding the nodes of rollouts in progress and each start from the ones
-after it; a tie comes back to Python so the forest's random generator breaks it exactly as the scan's does.
+restore rebuilds it. Searches run in batches: one compiled call answers a lockstep batch's rollout starts;
+a tie comes back to Python so the forest's random generator breaks it exactly as the scan's does.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 LEAF = 32  # points per leaf before it splits
+INVALID = -1e29  # a score at or below this: an invalid node (guidance.INVALID_BIAS)
 
 
-class KDTreeIndex:
+class NearestIndex(ABC):
+    @abstractmethod
+    def nearest_many(self, forest, targets: np.ndarray, tie_break, exclude=()) -> list[int]:
+        """The nearest valid node of each target in turn (see the module docstring)."""
+
+    def reset(self) -> None:
+        """Forget what the index holds (after a re-embedding or a restore)."""
+
+    def nbytes(self) -> int:
+        return 0
+
+
+class ExactScan(NearestIndex):
+    """One scan of every node's key per search (float32 scores, as stored)."""
+
+    def nearest_many(self, forest, targets: np.ndarray, tie_break, exclude=()) -> list[int]:
+        taken = list(exclude)
+        for t in targets:
+            scores = forest.scores(t)
+            if taken:
+                scores[taken] = -np.inf
+            i = int(scores.argmax())
+            best = scores[i]
+            if best <= INVALID:
+                break
+            tied = np.flatnonzero(scores == best)
+            taken.append(int(tie_break(tied)) if tied.size > 1 else i)
+        return taken[len(exclude):]
+
+
+class KDTreeIndex(NearestIndex):
     def __init__(self, *, feat_dim: int, cosine: bool, leaf_size: int = LEAF):
         from rrt_ray.tree import kdtree  # numba compiles (or loads its cache) only where the index is used
 
@@ -103,10 +141,6 @@ class KDTreeIndex:
 
     # -- search --------------------------------------------------------------------------------
     def nearest_many(self, forest, targets: np.ndarray, tie_break, exclude=()) -> list[int]:
-        """The nearest valid node of each target in turn, never one in `exclude` nor one picked for the
-        targets before it. tie_break(tied) -> node: the forest's choice among a sorted tie set of several.
-        Stops before the first target with no valid node left (the caller adds a root): the list may be
-        shorter than the targets."""
         k = self._k
         self.update(forest)
         m = len(targets)

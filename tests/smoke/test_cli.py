@@ -86,19 +86,15 @@ def test_cosine_metric_without_guide_is_refused(tmp_path):
 
 
 def test_search_options_run_end_to_end(tmp_path):
-    """The search options through the CLI: log-softmax cosine in float64, reachable-box targets, both tie-breaks."""
-    for tie in ("random", "lowest_index"):
-        out = tmp_path / tie
-        opts = ["--set", "run.arms=[rrt]", "--set", "tree.metric=cosine_log_softmax_q", "--set", "tree.score_dtype=float64",
-                "--set", "tree.target=reachable_box", "--set", "tree.target_margin=0.05", "--set", f"tree.tie_break={tie}",
-                "--set", "eval.validation_episodes=2"]
-        proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
-                               *TINY, *opts, "--out", str(out)], capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stderr
-        tree = json.loads((out / "summary.json").read_text())["arms"]["rrt"]["tree"]
-        assert tree["tree/transitions"] == 100
-        if tie == "lowest_index":
-            assert tree["tree/tied_search_ratio"] == 0.0  # ties are only counted where they are broken at random
+    """The search options through the CLI: the k-d tree index, a lockstep batch."""
+    out = tmp_path / "kdtree"
+    opts = ["--set", "run.arms=[rrt]", "--set", "tree.search=kdtree", "--set", "tree.rollout_batch=4",
+            "--set", "eval.validation_episodes=2"]
+    proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
+                           *TINY, *opts, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    tree = json.loads((out / "summary.json").read_text())["arms"]["rrt"]["tree"]
+    assert tree["tree/transitions"] == 100
 
 
 def test_ideal_pool_benchmark_runs(tmp_path):

@@ -17,13 +17,12 @@ def test_casts_declared_types():
     ({"tree": {"rollout_k": 0}}, r"tree.rollout_k=0: Input should be greater than or equal to 1"),
     ({"tree": {"n_samples": 0}}, r"tree.n_samples=0: Input should be greater than or equal to 1"),
     ({"tree": {"temperature": 0}}, r"tree.temperature=0: Input should be greater than 0"),
-    ({"tree": {"metric": "manhattan"}}, r"tree.metric='manhattan': Input should be 'cosine_softmax_q', 'cosine_log_softmax_q', 'euclidean_q' or 'euclidean_state'"),
-    ({"tree": {"target": "gaussian"}}, r"tree.target='gaussian': Input should be 'uniform_state', 'simplex' or 'reachable_box'"),
+    ({"tree": {"metric": "manhattan"}}, r"tree.metric='manhattan': Input should be 'cosine_softmax_q' or 'euclidean_state'"),
+    ({"tree": {"target": "gaussian"}}, r"tree.target='gaussian': Input should be 'uniform_state'"),
     ({"tree": {"rolout_k": 5}}, r"tree.rolout_k: unknown key \(allowed: .*rollout_k"),
     ({"learner": {"updates": "many"}}, r"learner.updates='many': Input should be a valid integer"),
     ({"env": {"id": "Nope-v0"}}, r"env.id='Nope-v0': unknown env"),
     ({"env": {"id": "MountainCar-v0", "state_low": [0.0], "state_high": [1.0]}}, r"env.state_low=\[0.0\]: needs 2 values"),
-    ({"tree": {"target": "simplex", "metric": "euclidean_state"}}, r"tree.target='simplex' needs tree.metric='cosine_softmax_q'"),
 ])
 def test_bad_values_name_field_value_and_allowed(data, message):
     with pytest.raises(ConfigError, match=message) as err:

@@ -1,4 +1,5 @@
-"""tree.search = kdtree gives the exact scan's answer: same best, same tie set, same random pick, same forest."""
+"""The two NearestIndex implementations: kdtree gives the exact scan's answer (same best, same tie set, same
+random pick, same forest) wherever float32 scores tell the nodes apart, and the float64 nearest everywhere."""
 
 import numpy as np
 import pytest
@@ -7,10 +8,10 @@ from rrt_ray.config import Config
 from rrt_ray.envs import make_env
 from rrt_ray.explorer import Explorer
 from rrt_ray.tree import Forest, guidance
-from rrt_ray.tree.index import KDTreeIndex
+from rrt_ray.tree.index import ExactScan, KDTreeIndex
 from tests.conftest import random_weights
 
-METRICS = ["cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state"]
+METRICS = ["cosine_softmax_q", "euclidean_state"]
 
 
 def small_leaves(ex, leaf=4):
@@ -19,20 +20,22 @@ def small_leaves(ex, leaf=4):
     ex.forest.index.reset()
 
 
-def grow_pair(env_id, metric, batch, n=3000, leaf=4, **tree):
+def grow_pair(env_id, metric, batch, n=3000, leaf=4, float64_scan=False, **tree):
     """An exact-scan explorer and a kdtree one (small leaves: a deep tree), same seed, same weights, a
-    weight sync (re-embedding: a rebuild) half-way."""
+    weight sync (re-embedding: a rebuild) half-way. float64_scan: the scan scores float64 keys (the reference
+    of the index's float64 answer; the forest keeps float32 keys)."""
     env = make_env(Config(env={"id": env_id}).env)
     w1 = random_weights(env.obs_dim, env.n_actions, seed=1)
     w2 = random_weights(env.obs_dim, env.n_actions, seed=2)
-    if metric == "cosine_log_softmax_q":
-        tree["score_dtype"] = "float64"
     out = []
     for search in ("exact", "kdtree"):
         cfg = Config(env={"id": env_id}, tree=dict(tree, n_samples=n, rollout_batch=batch, metric=metric, search=search))
         ex = Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=3, weights=w1)
-        if ex.forest.index is not None:
+        if search == "kdtree":
             small_leaves(ex, leaf)
+        elif float64_scan:
+            ex.forest.key = ex.forest.key.astype(np.float64)
+            ex.forest._query = ex.forest._query.astype(np.float64)
         ex.grow(n // 2)
         ex.set_weights(1, w2)
         ex.grow(n - n // 2)
@@ -40,22 +43,24 @@ def grow_pair(env_id, metric, batch, n=3000, leaf=4, **tree):
     return out
 
 
-EQUAL = [(env, metric) for env in ("MountainCar-v0", "CartPole-v1", "Acrobot-v1")
-         for metric in ("cosine_log_softmax_q", "euclidean_state")] + [("CartPole-v1", "euclidean_q"), ("Acrobot-v1", "euclidean_q")]
+EQUAL = [("MountainCar-v0", "one"), ("CartPole-v1", "one"), ("Acrobot-v1", "one"), ("CartPole-v1", "all")]
 
 
-@pytest.mark.parametrize("env_id,metric", EQUAL)
+@pytest.mark.parametrize("env_id,expand", EQUAL)
 @pytest.mark.parametrize("batch", [1, 8])
-def test_kdtree_forest_equals_exact_forest(env_id, metric, batch):
-    """Where float64 scores tell nodes apart, the kdtree forest is the exact scan's (score_dtype float64),
-    node for node, with the same random tie-breaks."""
-    exact, kd = grow_pair(env_id, metric, batch, score_dtype="float64")
+def test_kdtree_forest_equals_exact_forest(env_id, expand, batch):
+    """Where float64 scores tell nodes apart, the kdtree forest is a float64 scan's, node for node, with the
+    same random tie-breaks, exclusions and extra roots (a float32 scan ties or mis-orders nodes closer than
+    its rounding, ~1e-7: test_kdtree_is_the_float64_nearest)."""
+    exact, kd = grow_pair(env_id, "euclidean_state", batch, expand=expand, float64_scan=True)
     a, b = exact.forest, kd.forest
     n = a.n_nodes
     assert n == b.n_nodes and kd.forest.index.stats()["depth"] >= 8
-    for name in ("parent", "action", "tried", "state", "key"):
+    for name in ("parent", "action", "tried", "state"):
         np.testing.assert_array_equal(getattr(a, name)[:n], getattr(b, name)[:n])
+    np.testing.assert_array_equal(a.key[:n, :-1], b.key[:n, :-1])
     assert (a.searches, a.tied_searches, a.tie_size_sum) == (b.searches, b.tied_searches, b.tie_size_sum)
+    assert exact.extra_roots == kd.extra_roots
 
 
 @pytest.mark.parametrize("metric", METRICS)
@@ -73,14 +78,11 @@ def test_kdtree_is_the_float64_nearest(env_id, metric):
         got = [f.index.ties(f, t)]
         t64 = t.astype(np.float64)
         with np.errstate(invalid="ignore"):  # invalid rows are zero vectors
-            m = guidance.cosine(feats, t64[None]) if metric in guidance.COSINE else -((feats - t64) ** 2).sum(1)
+            m = guidance.cosine(feats, t64[None]) if metric == "cosine_softmax_q" else -((feats - t64) ** 2).sum(1)
         m[~valid] = -np.inf
         best = np.flatnonzero(m >= m.max() - 1e-12 * (1 + abs(m.max())))
         assert len(got[0]) >= 1 and set(got[0].tolist()) <= set(best.tolist())
-        q = f._query
-        q[:-1] = t
-        q[:-1] *= f.scale
-        scores = f.key[: f.n_nodes] @ q
+        scores = f.scores(t)
         agree += scores[got[0][0]] == scores.max()
     assert agree / 200 > 0.5  # the float32 scan ties or mis-orders nodes closer than its rounding
 
@@ -96,10 +98,7 @@ def test_kdtree_ties_and_validity_against_brute_force(rng):
             f._invalidate(i)
     idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
     for t in rng.uniform(-0.2, 1.2, size=(200, 2)).astype(np.float32):
-        q = f._query
-        q[:-1] = t
-        q[:-1] *= f.scale
-        scores = f.key[: f.n_nodes] @ q
+        scores = f.scores(t)
         tied = np.flatnonzero(scores == scores.max())
         got = [idx.ties(f, t)]
         np.testing.assert_array_equal(got[0], tied)  # equal features tie in float32 and in float64 alike
@@ -131,7 +130,7 @@ def test_kdtree_checkpoint_round_trip():
 def roots_forest(points: np.ndarray) -> Forest:
     """An exact-scan forest (the reference) whose nodes are roots at `points` (euclidean_state features)."""
     f = Forest(state_dim=points.shape[1], obs_dim=points.shape[1], n_actions=3, metric="euclidean_state",
-               score_dtype="float64", capacity=len(points))
+               capacity=len(points))
     for p in points:
         f.add_root(p, p.astype(np.float32), np.ones(3, np.float32) / 3, p)
     return f
@@ -163,7 +162,7 @@ def test_kdtree_drops_nodes_invalidated_after_insertion(rng):
 def test_kdtree_grows_its_root_and_stays_shallow_on_sorted_inserts(rng):
     """A forest growing outward in order (the reachable set's edge moving) and points far outside the
     first cell: the root grows, the depth stays logarithmic (cell-midpoint splits), answers stay exact."""
-    f = Forest(state_dim=2, obs_dim=2, n_actions=3, metric="euclidean_state", score_dtype="float64")
+    f = Forest(state_dim=2, obs_dim=2, n_actions=3, metric="euclidean_state")
     idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
     line = np.stack([np.linspace(0, 1, 20000), np.linspace(0, 0.5, 20000) ** 2], axis=1)
     far = rng.normal(0, 1e6, size=(50, 2))
@@ -179,14 +178,21 @@ def test_kdtree_grows_its_root_and_stays_shallow_on_sorted_inserts(rng):
         np.testing.assert_array_equal(got, float64_ties(f, t))
 
 
-def test_kdtree_returns_every_duplicate_and_respects_exclusions(rng):
+@pytest.mark.parametrize("index", ["exact", "kdtree"])
+def test_both_indexes_return_every_duplicate_and_respect_exclusions(index, rng):
     """600 copies of one point (more than a leaf, more than the tie buffer): all of them tie; excluded
     nodes and the picks of earlier targets in the batch never come back."""
     pts = np.concatenate([np.full((600, 2), 0.25), rng.uniform(0, 1, size=(400, 2))])
     f = roots_forest(pts)
-    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8)
-    np.testing.assert_array_equal(idx.ties(f, np.array([0.25, 0.25])), np.arange(600))
-    np.testing.assert_array_equal(idx.ties(f, np.array([0.25, 0.25]), exclude=range(0, 600, 2)), np.arange(1, 600, 2))
+    idx = KDTreeIndex(feat_dim=2, cosine=False, leaf_size=8) if index == "kdtree" else ExactScan()
+
+    def ties(t, exclude=()):  # the tie set the index hands to tie_break
+        tied = []
+        idx.nearest_many(f, np.asarray(t)[None], lambda nodes: tied.append(nodes) or int(nodes[0]), exclude)
+        return tied[0]
+
+    np.testing.assert_array_equal(ties([0.25, 0.25]), np.arange(600))
+    np.testing.assert_array_equal(ties([0.25, 0.25], exclude=range(0, 600, 2)), np.arange(1, 600, 2))
     targets = np.concatenate([rng.uniform(0, 1, size=(30, 2)), np.full((3, 2), 0.25)])
     picks = idx.nearest_many(f, targets, lambda tied: int(tied[-1]), exclude=[5, 7, 599])
     assert len(picks) == len(targets) and picks[-3:] == [598, 597, 596]

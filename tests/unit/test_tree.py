@@ -6,10 +6,24 @@ import pytest
 from rrt_ray.config import Config
 from rrt_ray.envs import make_env
 from rrt_ray.explorer import Explorer
-from rrt_ray.tree import Forest, guidance
+from rrt_ray.tree import Forest, guidance, step_kernels
 from tests.conftest import random_weights
 
-METRICS = ["cosine_softmax_q", "cosine_log_softmax_q", "euclidean_q", "euclidean_state"]
+METRICS = ["cosine_softmax_q", "euclidean_state"]
+
+
+def add_child(forest, parent, action, state, obs, reward, terminated, truncated, probs, feature, version=0) -> int:
+    """One edge through `Forest.add_children` (a batch of one)."""
+    got = forest.add_children(np.array([parent]), np.array([action]), np.asarray(state, np.float64)[None],
+                              np.asarray(obs, np.float32)[None], np.array([reward]), np.array([terminated]),
+                              np.array([truncated]), np.asarray(probs, np.float32)[None],
+                              np.asarray(feature, np.float32)[None], version)
+    return int(got[0])
+
+
+def nearest(forest, target, rng=None) -> int:
+    got = forest.nearest_many(np.asarray(target)[None], rng or np.random.default_rng(0))
+    return got[0] if got else -1
 
 
 def make_explorer(env_id="MountainCar-v0", seed=0, **tree):
@@ -28,16 +42,16 @@ def test_softmax_and_cosine_hand_values():
 
 
 @pytest.mark.parametrize("metric", METRICS)
-def test_embed_row_matches_vectorised(metric, rng):
-    q = rng.normal(size=(5, 3)).astype(np.float32)
-    states = rng.uniform(-1, 1, size=(5, 2))
+@pytest.mark.parametrize("temperature", [1.0, 0.7])
+def test_compiled_embedding_gives_the_guidance_values(metric, temperature, rng):
+    """New nodes are embedded by `step_kernels.embed` (float64, stored float32); targets and re-embeddings by
+    guidance's numpy: the same softmax(Q/tau) and features up to float32 rounding."""
+    q = rng.normal(size=(50, 3)).astype(np.float32) * 4
+    states = rng.uniform(-1, 1, size=(50, 2))
     low, high = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
-    probs = guidance.softmax(q, 0.7)
-    feats = guidance.features(metric, q, probs, states, low, high)
-    for i in range(5):
-        p, f = guidance.embed_row(q[i].tolist(), states[i].tolist(), metric, 0.7, low.tolist(), (high - low).tolist())
-        np.testing.assert_allclose(p, probs[i], rtol=1e-5)
-        np.testing.assert_allclose(f, feats[i], rtol=1e-5, atol=1e-6)
+    probs, feats = step_kernels.embed(q, states, temperature, metric == "cosine_softmax_q", low, high - low)
+    np.testing.assert_allclose(probs, guidance.softmax(q, temperature), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(feats, guidance.features(metric, q, states, low, high), rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize("metric", METRICS)
@@ -50,7 +64,7 @@ def test_nearest_equals_brute_force_argmax(metric, rng):
         q = rng.normal(size=n_actions).astype(np.float32)
         state = rng.uniform(0, 1, size=state_dim)
         probs = guidance.softmax(q)
-        f = guidance.features(metric, q[None], probs[None], state[None], low, high)[0]
+        f = guidance.features(metric, q[None], state[None], low, high)[0]
         feats.append(f)
         if i == 0:
             forest.add_root(state, state.astype(np.float32), probs, f)
@@ -61,21 +75,20 @@ def test_nearest_equals_brute_force_argmax(metric, rng):
                 parent = 0
                 untried = np.flatnonzero(~forest.tried[0]) if (~forest.tried[0]).any() else np.array([0])
             term = bool(rng.random() < 0.1)
-            forest.add_child(parent, int(untried[0]), state, state.astype(np.float32), -1.0, term, False,
-                             probs, f, 0)
+            add_child(forest, parent, int(untried[0]), state, state, -1.0, term, False, probs, f)
     feats = np.array(feats)
     valid = forest.valid_mask()
     assert 0 < valid.sum() < forest.n_nodes  # both kinds present
     for _ in range(200):
         q = rng.normal(size=n_actions).astype(np.float32)
         s = rng.uniform(0, 1, size=state_dim)
-        target = guidance.features(metric, q[None], guidance.softmax(q)[None], s[None], low, high)[0]
-        got = forest.nearest(target)
+        target = guidance.features(metric, q[None], s[None], low, high)[0]
+        got = nearest(forest, target)
         want = guidance.brute_force_nearest(metric, feats, valid, target)
         assert valid[got]
         # ties aside, the same node; compare the scores to be robust to float32 ties
         if got != want:
-            if metric in guidance.COSINE:
+            if metric == "cosine_softmax_q":
                 assert guidance.cosine(feats[got], target) == pytest.approx(guidance.cosine(feats[want], target), abs=1e-6)
             else:
                 assert np.sum((feats[got] - target) ** 2) == pytest.approx(np.sum((feats[want] - target) ** 2), abs=1e-5)
@@ -86,10 +99,10 @@ def test_no_valid_node_returns_minus_one():
     p = np.array([0.5, 0.5], np.float32)
     f = p / np.linalg.norm(p)
     forest.add_root(np.zeros(2), np.zeros(2, np.float32), p, f)
-    forest.add_child(0, 0, np.ones(2), np.ones(2, np.float32), 1.0, True, False, p, f, 0)
-    forest.add_child(0, 1, np.ones(2), np.ones(2, np.float32), 1.0, False, True, p, f, 0)
+    add_child(forest, 0, 0, np.ones(2), np.ones(2), 1.0, True, False, p, f)
+    add_child(forest, 0, 1, np.ones(2), np.ones(2), 1.0, False, True, p, f)
     assert not forest.valid_mask().any()
-    assert forest.nearest(f) == -1
+    assert forest.nearest_many(f[None], np.random.default_rng(0)) == []
 
 
 @pytest.mark.parametrize("metric", METRICS)
@@ -116,13 +129,13 @@ def test_growth_invariants(metric, batch):
 def test_rollouts_are_at_most_k_steps():
     ex = make_explorer("MountainCar-v0", rollout_k=3, n_samples=500)
     sizes = []
-    nearest = ex.forest.nearest
+    search = ex.forest.nearest_many
 
-    def recording_nearest(target, rng=None):
+    def recording_search(targets, rng, exclude=()):
         sizes.append(ex.forest.n_nodes)
-        return nearest(target, rng)
+        return search(targets, rng, exclude)
 
-    ex.forest.nearest = recording_nearest
+    ex.forest.nearest_many = recording_search
     ex.grow(500)
     added = np.diff(sizes + [ex.forest.n_nodes])
     assert added.max() == 3 and added.min() >= 1 and added.sum() == 500 - (sizes[0] - 1)
@@ -160,7 +173,7 @@ def test_distinct_states_are_counted_incrementally_as_np_unique_counts_them(rng)
     f.add_root(pool[0], pool[0], np.full(3, 1 / 3), pool[0])
     for chunk in (1, 7, 50, 300):
         for state in pool[rng.integers(0, len(pool), chunk)] + rng.integers(0, 2, (chunk, 1)) * 0.25:
-            f.add_child(0, 0, state, state, -1.0, False, False, np.full(3, 1 / 3), state, 0)
+            add_child(f, 0, 0, state, state, -1.0, False, False, np.full(3, 1 / 3), state)
             f.tried[0] = False  # keep the root expandable
         assert f.distinct_states() == len(np.unique(f.state[: f.n_nodes], axis=0)) <= 8
     ex = make_explorer("MountainCar-v0", n_samples=600)
@@ -185,8 +198,8 @@ def test_reembed_after_new_weights_uses_new_q():
     assert (t.weights_version == 3).all()
 
 
-def test_simplex_target_and_bytes_per_node():
-    ex = make_explorer("MountainCar-v0", target="simplex", n_samples=2000)
+def test_bytes_per_node():
+    ex = make_explorer("MountainCar-v0", n_samples=2000)
     ex.grow(2000)
     assert ex.stats()["tree/bytes_per_node"] <= 300
 
@@ -197,30 +210,15 @@ def test_ties_are_broken_uniformly_at_random():
     p = np.array([1.0, 0.0], np.float32)  # a saturated softmax
     forest.add_root(np.zeros(2), np.zeros(2, np.float32), p, p)
     for i in range(1, 10):
-        forest.add_child(i - 1, 0, np.full(2, i), np.zeros(2, np.float32), -1.0, False, False, p, p, 0)
+        add_child(forest, i - 1, 0, np.full(2, i), np.zeros(2), -1.0, False, False, p, p)
     rng = np.random.default_rng(0)
-    picks = np.bincount([forest.nearest(p, rng) for _ in range(20_000)], minlength=10)
+    picks = np.bincount([nearest(forest, p, rng) for _ in range(20_000)], minlength=10)
     assert forest.valid_mask().all()
     assert picks.min() > 0
     # chi-square against uniform over 10 nodes, 9 degrees of freedom: 27.9 is the 0.999 quantile
     expected = 20_000 / 10
     assert ((picks - expected) ** 2 / expected).sum() < 27.9
     assert forest.tied_searches == 20_000 and forest.tie_size_sum == 200_000
-    assert forest.nearest(p) == 0  # without an rng: the lowest index (the old behaviour)
-
-
-def test_log_softmax_features_keep_saturated_nodes_apart():
-    q = np.array([[0.0, 12.0], [0.0, 16.0]], np.float32)  # two nodes with a near-one-hot softmax
-    target = np.array([[0.0, 14.0]], np.float32)
-    for metric, dtype, tie in (("cosine_softmax_q", "float32", True), ("cosine_log_softmax_q", "float64", False)):
-        forest = Forest(state_dim=2, obs_dim=2, n_actions=2, metric=metric, score_dtype=dtype)
-        f = guidance.features(metric, q, None, None)
-        forest.add_root(np.zeros(2), np.zeros(2, np.float32), f[0], f[0])
-        forest.add_root(np.ones(2), np.zeros(2, np.float32), f[1], f[1])
-        t = guidance.features(metric, target, None, None)[0]
-        scores = forest.key[:2, :-1] @ t
-        assert bool(scores[0] == scores[1]) is tie
-    assert forest.nearest(t) == 1  # log-softmax in float64: 16 is nearer to 14 than 12 is
 
 
 def test_expand_all_tries_every_action_and_counts_each_step():
@@ -245,21 +243,6 @@ def test_expand_one_keeps_the_paper_single_action_per_step():
     f = ex.forest
     children = np.bincount(f.parent[: f.n_nodes][f.parent[: f.n_nodes] >= 0], minlength=f.n_nodes)
     assert children.max() <= 3 and (children == 1).sum() > (children == 3).sum()
-
-
-def test_reachable_box_targets_follow_the_forest():
-    ex = make_explorer("CartPole-v1", n_samples=200, target="reachable_box", target_margin=0.05)
-    lo, hi = ex._reachable_box()
-    span = ex.high - ex.low
-    root = ex.forest.state[0]
-    np.testing.assert_allclose(lo, np.maximum(root - 0.05 * span, ex.low))
-    np.testing.assert_allclose(hi, np.minimum(root + 0.05 * span, ex.high))
-    ex.grow(200)
-    lo2, hi2 = ex._reachable_box()
-    s = ex.forest.state[: ex.forest.n_nodes]
-    np.testing.assert_allclose(lo2, np.maximum(s.min(0) - 0.05 * span, ex.low))
-    np.testing.assert_allclose(hi2, np.minimum(s.max(0) + 0.05 * span, ex.high))
-    assert (hi2 - lo2 < span)[[1, 3]].all()  # velocities: much narrower than the public code's ±10
 
 
 def test_transition_ids_link_children_to_parents():
