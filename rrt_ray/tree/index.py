@@ -13,7 +13,8 @@ returns, with its ties: the valid node of highest float64 score, where the score
 is the nearest point in a Euclidean space: unit vectors f / |f| for the cosine, the features themselves
 otherwise. Equal best scores (equal features) tie. Where float32 rounds scores that differ by less than
 ~1e-7 to the same value (or to the wrong order), the exact scan ties (or errs) and the index gives the
-float64 nearest; elsewhere both give the same node, tie set and random pick (tested: identical forests).
+float64 nearest; elsewhere both give the same node, tie set and random pick (tested against a float64 scan:
+identical forests).
 
 The structure is one dynamic k-d tree, compiled with numba (kdtree.py): new nodes are inserted as the
 forest grows, nodes the forest invalidates later leave it lazily, and a re-embedding (new weights) or a
