@@ -85,8 +85,6 @@ def resources(num_actors: int, cpus_per_actor: float):
 
 
 def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = False, out_dir: str | None = None):
-    from ray import tune
-
     spec, base, trials = load_sweep(path, overrides)
     name = spec.name or Path(path).stem
     storage = Path(out_dir or spec.out_dir).resolve()
@@ -100,6 +98,8 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     for trial in trials:  # each grid point's sizes, before Ray starts (a sampled search axis keeps the base's)
         check_memory(build_config(base["base"], {**base["fixed"], **trial_overrides(trial)}),
                      hint="lower it in the sweep (each trial runs on one machine)")
+    from ray import tune  # late: ~4 s of imports, after every check of the sweep file has passed
+
     init_ray()
     probe = build_config(base["base"], base["fixed"])
     fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))

@@ -55,3 +55,15 @@ def test_sweep_errors_are_one_line(tmp_path, text, message):
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("rrt-ray: error: ")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_sweep_file_is_checked_before_ray_or_torch_is_imported(tmp_path):
+    """Every check of the file, the trials' sizes last, runs on the config alone: a bad file costs no Ray import
+    (ray.tune alone is ~4 s) and no torch."""
+    path = write(tmp_path, "arms: [dqn]\ngrid: {baselines.dqn_buffer_capacity: [100, 1000000000000]}\n")
+    code = ("import sys\nfrom rrt_ray import cli\ntry:\n    cli.main(sys.argv[1:])\nexcept SystemExit as exit_:\n"
+            "    print(exit_.code, sorted(m for m in ('ray', 'ray.tune', 'torch') if m in sys.modules))\n")
+    proc = subprocess.run([sys.executable, "-c", code, "sweep", str(path), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "2 []", proc.stdout + proc.stderr
+    assert "dqn_buffer_capacity=1000000000000: the run would need ~" in proc.stderr
