@@ -1,8 +1,11 @@
 """Every bad input a user can give the CLI: exit 2, one `rrt-ray: error:` line on stderr naming the field or
 file, no traceback, and the folder byte-for-byte as it was (nothing written, nothing destroyed).
 
-Each case runs `python -m rrt_ray` in a subprocess from a scratch folder (so a default `results/` would show up
-in the hash). Resume cases start from a copy of one real finished run whose checkpoint is then damaged.
+Each case runs `rrt_ray.cli.main` in this process (`cli_main`, tests/smoke/conftest.py: one import of torch for
+the whole table, not one per case) from a scratch folder (so a default `results/` would show up in the hash); a
+few cases, one per command path, also run as `python -m rrt_ray` in a subprocess, where an import-time warning or
+a stray print would show on the real stderr.
+Resume cases start from a copy of one real finished run whose checkpoint is then damaged.
 """
 
 from __future__ import annotations
@@ -281,8 +284,12 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_bad_input_is_one_line_exit_2_and_nothing_written(case, finished_run, tmp_path):
+SUBPROCESS_CASES = ["resume-npz-tampered", "out-holds-a-run", "lr-inf", "env-unknown", "n-samples-too-large",
+                    "config-not-utf8", "sweep-search-bad-value", "sweep-grid-too-large"]
+"""one per command path (resume, out, config value, env, size, file, sweep): also through a real `python -m rrt_ray`"""
+
+
+def _check_case(case, finished_run, tmp_path, call):
     setup, argv, expected = CASES[case]
     run = tmp_path / "run"
     shutil.copytree(finished_run, run)
@@ -291,26 +298,44 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(case, finished_run, tm
         setup(target)
     before = tree_hash(tmp_path)
     argv = [str(run) if a == "R" else a.replace("D/", f"{tmp_path}/") if a.startswith("D/") else a for a in argv]
-    proc = cli(*argv, cwd=tmp_path)
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    code, stderr = call(argv)
+    lines = stderr.strip().splitlines()
+    assert code == 2, stderr
+    assert "Traceback" not in stderr and len(lines) == 1, stderr
     assert lines[0].startswith("rrt-ray: error: ") and expected in lines[0], lines[0]
     assert tree_hash(tmp_path) == before  # nothing written, nothing removed: byte for byte as it was
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_is_one_line_exit_2_and_nothing_written(case, finished_run, tmp_path, cli_main):
+    def call(argv):
+        code, _, stderr = cli_main(*argv, cwd=tmp_path)
+        return code, stderr
+
+    _check_case(case, finished_run, tmp_path, call)
+
+
+@pytest.mark.parametrize("case", SUBPROCESS_CASES)
+def test_bad_input_through_a_real_subprocess(case, finished_run, tmp_path):
+    def call(argv):
+        proc = cli(*argv, cwd=tmp_path)
+        return proc.returncode, proc.stderr
+
+    _check_case(case, finished_run, tmp_path, call)
 
 
 def test_the_table_is_large_enough():
     assert len(CASES) >= 30
 
 
-def test_section_override_merges_into_the_section(tmp_path):
+def test_section_override_merges_into_the_section(tmp_path, cli_main):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("tree: {temperature: 3.0}\n")
-    proc = cli("run", cfg, "--set", "tree={rollout_k: 3}", "--print-config", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+    code, out, err = cli_main("run", cfg, "--set", "tree={rollout_k: 3}", "--print-config", cwd=tmp_path)
+    assert code == 0, err
     import yaml
 
-    tree = yaml.safe_load(proc.stdout)["tree"]
+    tree = yaml.safe_load(out)["tree"]
     assert tree["rollout_k"] == 3 and tree["temperature"] == 3.0  # merged, not replaced by the defaults
 
 

@@ -47,18 +47,18 @@ def test_configs_lists_every_shipped_name(tmp_path):
 
 @pytest.mark.parametrize("name, run_name", [("cartpole_quick", "cartpole_quick"), ("best/cartpole", "cartpole_best"),
                                             ("configs/cartpole_quick.yaml", "cartpole_quick")])
-def test_run_by_name_from_another_folder(tmp_path, name, run_name):
-    proc = rrt_ray("run", name, "--print-config", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert yaml.safe_load(proc.stdout)["run"]["name"] == run_name
+def test_run_by_name_from_another_folder(tmp_path, name, run_name, cli_main):
+    code, out, err = cli_main("run", name, "--print-config", cwd=tmp_path)  # in process: name resolution is logic
+    assert code == 0, err
+    assert yaml.safe_load(out)["run"]["name"] == run_name
 
 
-def test_a_path_that_exists_wins(tmp_path):
+def test_a_path_that_exists_wins(tmp_path, cli_main):
     (tmp_path / "configs").mkdir()
     (tmp_path / "configs" / "cartpole_quick.yaml").write_text("run:\n  name: mine\n")
-    proc = rrt_ray("run", "configs/cartpole_quick.yaml", "--print-config", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert yaml.safe_load(proc.stdout)["run"]["name"] == "mine"
+    code, out, err = cli_main("run", "configs/cartpole_quick.yaml", "--print-config", cwd=tmp_path)
+    assert code == 0, err
+    assert yaml.safe_load(out)["run"]["name"] == "mine"
 
 
 def test_an_unknown_name_is_one_line_and_exit_2(tmp_path):

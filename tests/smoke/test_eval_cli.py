@@ -72,13 +72,13 @@ def test_load_policy_in_a_fresh_process(run_dir):
     (["{run}", "--render", "{tmp}/x.gif"], "--render='{tmp}/x.gif': give a .png"),
     (["{run}", "--render", "{tmp}/no/x.png"], "does not exist"),
 ])
-def test_bad_input_is_one_line_and_exit_2(run_dir, tmp_path, args, message):
+def test_bad_input_is_one_line_and_exit_2(run_dir, tmp_path, args, message, cli_main):
     (tmp_path / "empty").mkdir()
     names = {"missing": tmp_path / "missing", "empty": tmp_path / "empty", "run": run_dir, "tmp": tmp_path}
-    proc = cli("eval", *[a.format(**names) for a in args], timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("rrt-ray: error: ")
-    assert message.format(**names) in proc.stderr and proc.stdout == ""
+    code, out, err = cli_main("eval", *[a.format(**names) for a in args], cwd=ROOT)  # in process: the checks' logic
+    assert code == 2, err
+    assert err.count("\n") == 1 and err.startswith("rrt-ray: error: ")
+    assert message.format(**names) in err and out == ""
 
 
 def test_a_run_whose_summary_names_no_policy(run_dir, tmp_path):
