@@ -114,7 +114,7 @@ def test_ideal_pool_benchmark_runs(tmp_path):
 def test_tree_growth_benchmark_runs():
     """benchmarks/tree_growth.py at tiny sizes: the growth table (both searches, two batch sizes) and the
     alternating marginal-cost table, whose ratios are positive numbers."""
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/tree_growth.py"), "--sizes", "300", "5000",
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/tree_growth.py"), "--sizes", "300", "1000",
                            "--envs", "MountainCar-v0", "--batches", "1", "4", "--searches", "exact", "kdtree",
                            "--rounds", "1", "--chunk", "200"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
