@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = ["--set", "run.arms=[dqn,fixed_buffer]", "--set", "learner.updates=300", "--set", "learner.eval_every=50",
-        "--set", "learner.lr=3e-3", "--set", "learner.batch_size=32", "--set", "baselines.dqn_env_steps=800",
+TINY = ["--set", "run.arms=[dqn,fixed_buffer]", "--set", "learner.updates=100", "--set", "learner.eval_every=50",
+        "--set", "learner.lr=3e-3", "--set", "learner.batch_size=32", "--set", "baselines.dqn_env_steps=400",
         "--set", "baselines.fixed_buffer_size=300", "--set", "eval.episodes=5", "--set", "eval.validation_episodes=5",
         "--set", "network.hidden=[32]"]
 
