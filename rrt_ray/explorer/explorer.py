@@ -38,12 +38,21 @@ class Explorer:
         self.activation = activation
         self.low, self.high = self.env.state_low, self.env.state_high
         self._span = np.asarray(self.high - self.low, np.float64)
+        # read once per step: the config's attributes, and buffers the one-at-a-time step writes its rows into
+        self._temperature = float(tree_cfg.temperature)
+        self._cosine = tree_cfg.metric == "cosine_softmax_q"
+        self._expand_all = tree_cfg.expand == "all"
+        rows = tree_cfg.rollout_batch * (self.env.n_actions if self._expand_all else 1)  # a step's children, at most
+        self._stepped = _step_buffers(self.env, rows)
+        self._picks = np.zeros(tree_cfg.rollout_batch, np.int64)
         self.forest = Forest(state_dim=self.env.state_dim, obs_dim=self.env.obs_dim,
                              n_actions=self.env.n_actions, metric=tree_cfg.metric,
                              capacity=max(1024, tree_cfg.n_samples + tree_cfg.n_roots + 1),
                              id_base=id_base(seed), search=tree_cfg.search,
                              skip_revisits=tree_cfg.revisits == "skip")
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
+        self._probs = np.zeros((rows, self.env.n_actions), np.float32)  # the children's embedding (_step)
+        self._feats = np.zeros((rows, self.forest.feat_dim), np.float32)
         self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
         self.env_steps = 0
         self.extra_roots = 0
@@ -78,12 +87,6 @@ class Explorer:
 
     def _features(self, q, states):
         return guidance.features(self.cfg.metric, q, states, self.low, self.high)
-
-    def _embed(self, obs: np.ndarray, states: np.ndarray):
-        """(softmax(Q/tau), feature) of each new node: one Q forward for the batch, one compiled embedding
-        (the values of guidance.softmax / features, which embed targets and re-embed the forest in bulk)."""
-        return step_kernels.embed(self.q(obs), np.asarray(states, np.float64), float(self.cfg.temperature),
-                                  self.cfg.metric == "cosine_softmax_q", self.low, self._span)
 
     # -- targets and roots -----------------------------------------------------------------------
     def _refill_targets(self) -> None:
@@ -135,22 +138,21 @@ class Explorer:
             self.extra_roots += 1
             self._active.append([self._add_root(), self.cfg.rollout_k])
 
-    def _pick_actions(self, nodes: np.ndarray) -> np.ndarray:
-        """An untried action per node from softmax(Q/tau) renormalised over the untried ones (one uniform
-        per node; `step_kernels.pick_actions`)."""
-        return step_kernels.pick_actions(self.forest.probs, self.forest.tried, nodes, self.rng.random(len(nodes)))
-
     def _step(self, budget: int) -> int:
-        """One step of every active rollout (up to `budget` children): pick the actions, step them (the env's
-        batched dynamics where it has them), embed the children in one Q forward, insert them with one
-        `add_children`, and move each rollout to its child. Returns the children made."""
+        """One step of every active rollout (up to `budget` children): pick the actions (an untried one per
+        node from softmax(Q/tau) renormalised over the untried ones, one uniform per node), step them (the
+        env's batched dynamics where it has them), embed the children with one Q forward (softmax(Q/tau) and
+        the feature: the values of guidance.softmax / features, which embed targets and re-embed the forest in
+        bulk), insert them with one `add_children`, and move each rollout to its child. Returns the children
+        made. Each stage is one compiled call (step_kernels), at B = 1 as at B = 64."""
         forest, active = self.forest, self._active
         starts = np.fromiter((r[0] for r in active[:budget]), np.int64)
-        if self.cfg.expand == "all":  # a rollout adds a child per untried action: fewer rollouts fit the budget
+        if self._expand_all:  # a rollout adds a child per untried action: fewer rollouts fit the budget
             counts = (~forest.tried[starts]).sum(axis=1)
             starts = starts[: int(np.searchsorted(np.cumsum(counts), budget, side="left")) + 1]
-        picks = self._pick_actions(starts)
-        if self.cfg.expand == "all":  # the sampled action first, then the node's other untried ones
+        picks = self._picks[: len(starts)]
+        step_kernels.pick_actions(forest.probs, forest.tried, starts, self.rng.random(len(starts)), picks)
+        if self._expand_all:  # the sampled action first, then the node's other untried ones
             movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
             for rollout, node, action in zip(active, starts.tolist(), picks.tolist()):
                 acts = [action] + [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
@@ -164,16 +166,30 @@ class Explorer:
         if self._batched and min(len(active), budget) > 1:
             res = self.env.step_many(forest.state[nodes], forest.elapsed[nodes], actions)
         else:  # one at a time: the only per-child part
-            res = _step_each(self.env, forest.state[nodes], forest.elapsed[nodes].tolist(), actions.tolist())
-        probs, feats = self._embed(res.obs, res.state)
+            res = self._step_each(nodes.tolist(), actions.tolist())
+        k = len(nodes)
+        probs, feats = self._probs[:k], self._feats[:k]
+        step_kernels.embed(self.q(res.obs), res.state, self._temperature, self._cosine, self.low, self._span,
+                           probs, feats)
         children = forest.add_children(nodes, actions, res.state, res.obs, res.reward, res.terminated,
                                        res.truncated, probs, feats, self.version)
-        done = (res.terminated | res.truncated | forest.revisit[children]).tolist()
-        for rollout, child, end in zip(movers, children.tolist(), done):
+        done = (res.terminated | res.truncated | forest.revisit[children.start:children.stop]).tolist()
+        for rollout, child, end in zip(movers, children, done):
             if rollout is not None:
                 rollout[0] = child
                 rollout[1] = 0 if end else rollout[1] - 1
         return len(nodes)
+
+    def _step_each(self, nodes: list[int], actions: list[int]) -> BatchStep:
+        """`env.step_many` for an env without batched dynamics (or a batch of one): step_from row by row, into
+        reused buffers (add_children copies them into the forest before the next step)."""
+        state, elapsed, step_from, buf = self.forest.state, self.forest.elapsed, self.env.step_from, self._stepped
+        for j, (node, action) in enumerate(zip(nodes, actions)):
+            # a forest row, not a copy: step_from never keeps nor changes the array it is handed
+            buf.state[j], buf.obs[j], buf.reward[j], buf.terminated[j], buf.truncated[j] = \
+                step_from(state[node], int(elapsed[node]), action)
+        k = len(nodes)
+        return buf if k == len(buf.reward) else BatchStep(*(column[:k] for column in buf))
 
     def stats(self) -> dict[str, float]:
         s = self.forest.stats(self.goal_on_termination)
@@ -208,9 +224,7 @@ class _ZeroQ:
         return np.zeros((len(obs), self.n_actions), np.float32)
 
 
-def _step_each(env, states: np.ndarray, elapsed: list[int], actions: list[int]) -> BatchStep:
-    """`env.step_many` for an env without batched dynamics (or a batch of one): step_from row by row."""
-    steps = [env.step_from(s, e, a) for s, e, a in zip(states, elapsed, actions)]
-    state, obs, reward, terminated, truncated = zip(*steps)
-    return BatchStep(np.array(state, np.float64), np.array(obs, np.float32), np.array(reward, np.float64),
-                     np.array(terminated, bool), np.array(truncated, bool))
+def _step_buffers(env, rows: int) -> BatchStep:
+    """Room for `rows` step results (a lockstep step's children: B, or B * n_actions with tree.expand = all)."""
+    return BatchStep(np.zeros((rows, env.state_dim)), np.zeros((rows, env.obs_dim), np.float32), np.zeros(rows),
+                     np.zeros(rows, bool), np.zeros(rows, bool))

@@ -127,19 +127,17 @@ class Forest:
     def add_children(self, parents: np.ndarray, actions: np.ndarray, states, obs, rewards, terminated,
                      truncated, probs, features, version: int) -> np.ndarray:
         """k edges parents[j] --actions[j]--> a new node; a parent may appear more than once
-        (tree.expand = all), a new child is never a parent here. Returns the children's indices."""
+        (tree.expand = all), a new child is never a parent here. Returns the children's indices: consecutive,
+        as a range."""
         k = len(parents)
         first = self._reserve(k)
-        new = slice(first, first + k)
-        self.state[new] = states
-        self.obs[new] = obs
-        self.probs[new] = probs
-        step_kernels.link(first, parents, actions, rewards, terminated, truncated, features, version, self._sq_bias,
-                          guidance.INVALID_BIAS, self.parent, self.action, self.reward, self.terminated,
-                          self.truncated, self.elapsed, self.depth, self.root, self.version, self.tried, self.key)
-        idx = np.arange(first, first + k)
-        self._mark_revisits(idx)
-        return idx
+        step_kernels.link(first, parents, actions, states, obs, rewards, terminated, truncated, probs, features,
+                          version, self._sq_bias, guidance.INVALID_BIAS, self.state, self.obs, self.probs,
+                          self.parent, self.action, self.reward, self.terminated, self.truncated, self.elapsed,
+                          self.depth, self.root, self.version, self.tried, self.key)
+        if self._known is not None:
+            self._mark_revisits(np.arange(first, first + k))
+        return range(first, first + k)
 
     # -- search ------------------------------------------------------------------------------
     def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:

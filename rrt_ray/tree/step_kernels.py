@@ -3,7 +3,8 @@ explorer.py's `_step` and forest.py's `add_children`).
 
 A step handles B rollouts (B = tree.rollout_batch, often 1): at a batch that small a numpy call costs
 more than its arithmetic, and a step made of ~40 of them ran 2x slower than Algorithm 1's scalar code.
-One compiled call per stage keeps the batch of one as fast, with one code path for every B. The
+One compiled call per stage keeps the batch of one as fast, with one code path for every B; the kernels
+write into arrays the caller holds (a numba function that returns a new array pays ~1 us to box it). The
 arithmetic is Algorithm 1's own, row by row, in float64 (stored as float32 where the forest is float32).
 """
 
@@ -16,12 +17,11 @@ from numba import njit
 
 
 @njit(cache=True)
-def pick_actions(probs, tried, nodes, u):
-    """An untried action per node from softmax(Q/tau) renormalised over the untried ones: the first
-    untried action whose running sum passes u * total (u ~ U(0, 1), one per node); the last untried one
-    where rounding lets none pass."""
+def pick_actions(probs, tried, nodes, u, out):
+    """An untried action per node, into out[:len(nodes)], from softmax(Q/tau) renormalised over the untried
+    ones: the first untried action whose running sum passes u * total (u ~ U(0, 1), one per node); the last
+    untried one where rounding lets none pass."""
     k, n = len(nodes), probs.shape[1]
-    out = np.empty(k, np.int64)
     for r in range(k):
         i = nodes[r]
         total = 0.0
@@ -38,16 +38,14 @@ def pick_actions(probs, tried, nodes, u):
             if x < run:
                 break
         out[r] = pick
-    return out
 
 
 @njit(cache=True)
-def embed(q, states, temperature, cosine, low, span):
-    """(softmax(Q/tau), feature) of each row, float32: the feature is softmax(Q) at tau = 1 as a unit vector
-    (cosine_softmax_q; softmax's normaliser cancels in it) or the state scaled by the bounds (euclidean_state)."""
+def embed(q, states, temperature, cosine, low, span, probs, feats):
+    """softmax(Q/tau) and the feature of each row of q, into the first len(q) rows of probs and feats (float32):
+    the feature is softmax(Q) at tau = 1 as a unit vector (cosine_softmax_q; softmax's normaliser cancels in
+    it) or the state scaled by the bounds (euclidean_state)."""
     k, n = q.shape
-    probs = np.empty((k, n), np.float32)
-    feats = np.empty((k, n if cosine else states.shape[1]), np.float32)
     e = np.empty(n)
     for r in range(k):
         m = np.float64(q[r, 0])
@@ -72,19 +70,21 @@ def embed(q, states, temperature, cosine, low, span):
         else:
             for j in range(states.shape[1]):
                 feats[r, j] = (states[r, j] - low[j]) / span[j]
-    return probs, feats
 
 
 @njit(cache=True)
-def link(first, parents, actions, rewards, terminated, truncated, features, version, sq_bias, invalid,
-         parent_a, action_a, reward_a, terminated_a, truncated_a, elapsed_a, depth_a, root_a, version_a,
-         tried_a, key_a):
+def link(first, parents, actions, states, obs, rewards, terminated, truncated, probs, features, version, sq_bias,
+         invalid, state_a, obs_a, probs_a, parent_a, action_a, reward_a, terminated_a, truncated_a, elapsed_a,
+         depth_a, root_a, version_a, tried_a, key_a):
     """Write children first.. (edges parents[j] --actions[j]--> first + j) into the forest's columns, key them
     (feature, -|feature|^2 for the Euclidean metric) and invalidate what can no longer be expanded: a child at
     an episode's end, a parent whose every action is now tried. Sequential: a parent may appear twice."""
     d = features.shape[1]
     for j in range(len(parents)):
         i, p, a = first + j, parents[j], actions[j]
+        state_a[i] = states[j]
+        obs_a[i] = obs[j]
+        probs_a[i] = probs[j]
         parent_a[i] = p
         action_a[i] = a
         reward_a[i] = rewards[j]

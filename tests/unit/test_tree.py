@@ -49,7 +49,9 @@ def test_compiled_embedding_gives_the_guidance_values(metric, temperature, rng):
     q = rng.normal(size=(50, 3)).astype(np.float32) * 4
     states = rng.uniform(-1, 1, size=(50, 2))
     low, high = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
-    probs, feats = step_kernels.embed(q, states, temperature, metric == "cosine_softmax_q", low, high - low)
+    probs = np.zeros((50, 3), np.float32)
+    feats = np.zeros((50, 3 if metric == "cosine_softmax_q" else 2), np.float32)
+    step_kernels.embed(q, states, temperature, metric == "cosine_softmax_q", low, high - low, probs, feats)
     np.testing.assert_allclose(probs, guidance.softmax(q, temperature), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(feats, guidance.features(metric, q, states, low, high), rtol=1e-6, atol=1e-7)
 
