@@ -18,6 +18,7 @@ def cli_main(monkeypatch, capsys):
     def call(*argv, cwd=None) -> tuple[int, str, str]:
         if cwd is not None:
             monkeypatch.chdir(cwd)
+        _disconnect_ray()  # a fresh `rrt-ray` process sees no Ray: an earlier test's would count as a cluster
         sigterm = signal.getsignal(signal.SIGTERM)  # main() installs its own handler: give pytest's back
         capsys.readouterr()
         try:
@@ -30,3 +31,13 @@ def cli_main(monkeypatch, capsys):
         return code, captured.out, captured.err
 
     return call
+
+
+def _disconnect_ray() -> None:
+    import sys
+
+    if "ray" in sys.modules:
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
