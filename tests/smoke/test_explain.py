@@ -33,7 +33,7 @@ def test_explain_one_field():
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[:3] == ["tree.metric", "  type:    str", "  default: cosine_softmax_q"]
-    assert lines[3] == "  allowed: one of cosine_softmax_q, cosine_log_softmax_q, euclidean_q, euclidean_state"
+    assert lines[3] == "  allowed: one of cosine_softmax_q, euclidean_state"
     assert "nearest-node similarity" in proc.stdout
 
 
