@@ -231,6 +231,8 @@ class Forest:
     def distinct_states(self) -> int:
         """How many nodes hold distinct states, kept up to date incrementally: stats() runs after every grow,
         and a full np.unique over a million states each time would cost more than the growth."""
+        if self._known is not None:  # skip_revisits already holds the set of distinct states
+            return len(self._known)
         n = self.n_nodes
         if self._distinct_upto < n:
             new = np.ascontiguousarray(self.state[self._distinct_upto:n] + 0.0)  # -0.0 counts as 0.0
