@@ -378,19 +378,26 @@ class Acrobot(GymnasiumRestorable):
         d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos(theta2)) + I1 + I2
         d2 = m2 * (lc2**2 + l1 * lc2 * cos(theta2)) + I2
         phi2 = m2 * lc2 * g * cos(theta1 + theta2 - pi / 2.0)
-        phi1 = (-m2 * l1 * lc2 * dtheta2**2 * sin(theta2) - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin(theta2)
+        phi1 = (-m2 * l1 * lc2 * _pow2(dtheta2) * sin(theta2) - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin(theta2)
                 + (m1 * lc1 + m2 * l1) * g * cos(theta1 - pi / 2) + phi2)
         if e.book_or_nips == "nips":
-            ddtheta2 = (a + d2 / d1 * phi1 - phi2) / (m2 * lc2**2 + I2 - d2**2 / d1)
+            ddtheta2 = (a + d2 / d1 * phi1 - phi2) / (m2 * lc2**2 + I2 - _pow2(d2) / d1)
         else:
-            ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * sin(theta2) - phi2) / (
-                m2 * lc2**2 + I2 - d2**2 / d1)
+            ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * _pow2(dtheta1) * sin(theta2) - phi2) / (
+                m2 * lc2**2 + I2 - _pow2(d2) / d1)
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
         return np.stack((dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros_like(a)), axis=1)
 
     def shaping_bonus(self, next_state):
         # public code: +0.01 * tip height
         return 0.01 * float(-np.cos(next_state[0]) - np.cos(next_state[0] + next_state[1]))
+
+
+def _pow2(x: np.ndarray) -> np.ndarray:
+    """Gymnasium's `x**2` on a float64 scalar: C `pow`, which is not always x * x (1 ulp apart in ~0.1% of
+    values). An array exponent keeps numpy on `pow` (a scalar 2 would take its `square` fast path), so every
+    row is bit-equal to `step_from`."""
+    return np.power(x, np.full_like(x, 2.0))
 
 
 def _wrap(x: np.ndarray, m: float, M: float) -> np.ndarray:

@@ -14,6 +14,7 @@ import numpy as np
 
 from rrt_ray.config import EnvConfig
 from rrt_ray.envs import get_spec, make_env
+from rrt_ray.envs.protocol import BatchStep, BatchedEnv
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
 
@@ -26,29 +27,34 @@ def greedy_returns(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int]:
 
 def greedy_episodes(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int, np.ndarray]:
     """`greedy_returns`, and for each episode whether it ended by termination (before the time limit)."""
-    n = len(seeds)
     starts = [env.reset(s) for s in seeds]
-    states = [s for s, _ in starts]
+    states = np.stack([s for s, _ in starts]).astype(np.float64)
     obs = np.stack([o for _, o in starts])
+    n = len(seeds)
     elapsed = np.zeros(n, np.int64)
     returns = np.zeros(n, np.float64)
     terminated = np.zeros(n, bool)
-    live = list(range(n))
+    live = np.arange(n)
     steps = 0
-    while live:
-        actions = q(obs[live]).argmax(axis=1)
-        still = []
-        for i, a in zip(live, actions.tolist()):
-            res = env.step_from(states[i], int(elapsed[i]), a)
-            states[i], obs[i] = res.state, res.obs
-            elapsed[i] += 1
-            returns[i] += res.reward
-            terminated[i] = res.terminated
-            steps += 1
-            if not (res.terminated or res.truncated):
-                still.append(i)
-        live = still
+    while len(live):
+        res = step_rows(env, states[live], elapsed[live], q(obs[live]).argmax(axis=1))
+        states[live], obs[live], terminated[live] = res.state, res.obs, res.terminated
+        returns[live] += res.reward
+        elapsed[live] += 1
+        steps += len(live)
+        live = live[~(res.terminated | res.truncated)]
     return returns, steps, terminated
+
+
+def step_rows(env, states: np.ndarray, elapsed: np.ndarray, actions: np.ndarray) -> BatchStep:
+    """One step of every live episode: the env's vectorised dynamics where it has them (each row equal to
+    `step_from`, tests/unit/test_batched_dynamics.py), else `step_from` row by row."""
+    if isinstance(env, BatchedEnv) and env.batched:
+        return env.step_many(states, elapsed, actions)
+    rows = [env.step_from(s, int(e), int(a)) for s, e, a in zip(states, elapsed, actions.tolist())]
+    return BatchStep(np.stack([r.state for r in rows]), np.stack([r.obs for r in rows]),
+                     np.array([r.reward for r in rows], np.float64), np.array([r.terminated for r in rows], bool),
+                     np.array([r.truncated for r in rows], bool))
 
 
 class Evaluator:

@@ -1,4 +1,5 @@
-"""The built-in envs' batched numpy step equals Gymnasium's own float64 step, state by state."""
+"""The built-in envs' batched numpy step equals Gymnasium's own float64 step, state by state, to the bit (the
+evaluator steps its episodes with it, so a score is the one Gymnasium's own step gives)."""
 
 import numpy as np
 import pytest
@@ -32,11 +33,11 @@ def test_step_many_equals_gymnasium_step(env_id):
     elapsed[:500] = env.max_episode_steps - 1  # the time limit on the next step
     batch = env.step_many(states, elapsed, actions)
     ref = [env.step_from(s, int(e), int(a)) for s, e, a in zip(states, elapsed, actions)]
-    np.testing.assert_allclose(batch.state, np.stack([r.state for r in ref]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(batch.state, np.stack([r.state for r in ref]))
     np.testing.assert_array_equal(batch.reward, [r.reward for r in ref])
     np.testing.assert_array_equal(batch.terminated, [r.terminated for r in ref])
     np.testing.assert_array_equal(batch.truncated, [r.truncated for r in ref])
-    np.testing.assert_allclose(batch.obs, np.stack([r.obs for r in ref]), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(batch.obs, np.stack([r.obs for r in ref]))
     assert batch.obs.dtype == np.float32 and batch.state.dtype == np.float64
     assert batch.terminated.any() and (~batch.terminated).any() and batch.truncated.any()
 

@@ -7,6 +7,7 @@ import pytest
 
 from rrt_ray.config import Config
 from rrt_ray.distributed.collect import worker_factory
+from rrt_ray.envs import make_env
 from rrt_ray.envs.protocol import GymnasiumRestorable
 from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.learner import NumpyQ
@@ -26,12 +27,13 @@ def gym_greedy_return(env_id: str, q: NumpyQ, seed: int, **make) -> tuple[float,
     return total, steps
 
 
-@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0"])
+# the evaluator steps all live episodes at once with each env's batched dynamics: equal to Gymnasium's own step
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "SparsePointMaze-v0", "SparseKeyDoor-v0"])
 def test_greedy_returns_match_gymnasium_on_the_test_seeds(env_id):
     cfg = Config(env={"id": env_id}, eval={"episodes": 4, "seed_base": 1_000_000, "validation_episodes": 2,
                                            "validation_seed_base": 2_000_000})
-    env = gym.make(env_id)
-    weights = random_weights(env.observation_space.shape[0], env.action_space.n, hidden=(16,), seed=3)
+    env = make_env(cfg.env)
+    weights = random_weights(env.obs_dim, env.n_actions, hidden=(16,), seed=3)
     q = NumpyQ(weights)
     ev = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval)
     out = ev(weights)
