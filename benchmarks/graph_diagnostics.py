@@ -69,7 +69,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--resolution", type=float, default=None, help="merge cell; default: the rule (auto)")
+    ap.add_argument("--resolution", type=float, default=None, help="merge cell; default: eval.forest_resolution")
     ap.add_argument("--exact-bfs", action="store_true")
     args = ap.parse_args()
     cfg = load_config(args.config, args.overrides)
@@ -77,7 +77,8 @@ def main() -> None:
     ex, data, grow_s = grow_forest(cfg)
     gamma = cfg.learner.gamma
     t0 = time.perf_counter()
-    graph = ForestGraph(data, ctx.n_actions, gamma, resolution=args.resolution)
+    graph = ForestGraph(data, ctx.n_actions, gamma,
+                        resolution=cfg.eval.forest_resolution if args.resolution is None else args.resolution)
     low = lower_bound(ctx, data, gamma)
     backup = graph.backup(fill=low)
     vi_s = time.perf_counter() - t0

@@ -126,9 +126,11 @@ class LearnerConfig(_Section):
     (states in one graph_resolution cell are one vertex, so branches share values; untried actions filled per
     tree_leaf); td_graph_bound = max(td, graph). Tree returns (the best return below each edge) measured no
     better than td and were removed (docs/reproduction.md)"""
-    graph_resolution: Optional[float] = Field(default=None, ge=0)
+    graph_resolution: Optional[float] = Field(default=0.0, ge=0)
     """graph targets: side of the merge cell in observation units normalised to the pool's range; 0 = only
-    coinciding states merge; None = half the median step length, or 0 for grid-valued observations"""
+    coinciding states merge (the values are then exact for a deterministic env); None = half the median step
+    length, or 0 for grid-valued observations (Acrobot, best/default, validation seeds 0-1: -91.7 / -81.8 with
+    0 against -100.0 / -125.1 with None)"""
     margin_weight: float = Field(default=0.0, ge=0)
     """weight of a large-margin loss (DQfD) on the forest's goal paths: max_a [Q(s,a) + margin*(a != a_E)] -
     Q(s, a_E) for the graph-greedy action a_E of every state whose greedy chain reaches termination (goal envs;
@@ -247,6 +249,10 @@ class EvalConfig(_Section):
     forest_policy: bool = False
     """rrt arm with graph targets: at every evaluation also score the forest policy (the graph's Q at the
     observation's vertex, the network's elsewhere) as phase `forest`; the selected snapshot may be either"""
+    forest_resolution: Optional[float] = Field(default=None, ge=0)
+    """the forest policy's merge cell (as learner.graph_resolution); None = half the median step length, or 0
+    for grid-valued observations: a continuous start lands on no exact vertex, so the policy looks states up
+    by cell (SparsePointMaze: success 0.86 with None, 0 with exact merging)"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 

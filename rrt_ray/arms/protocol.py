@@ -61,10 +61,11 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     def evaluate(metrics=None) -> None:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
         if forest:  # the same snapshot acting through the forest where it holds the state
-            policy = ForestQ(graph.graph, graph.pessimistic().q,
-                             NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation), floor=graph.low)
-            rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, {**(metrics or {}), **graph.stats()},
-                                     policy=policy))
+            cells, q = graph.forest_values(ctx.cfg.eval.forest_resolution)
+            policy = ForestQ(cells, q, NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation), floor=graph.low)
+            seen = {**(metrics or {}), **graph.stats(), "graph/forest_vertices": float(cells.n_vertices),
+                    "graph/forest_resolution": cells.resolution}
+            rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy))
 
     rows: list[dict] = []
     evaluate()

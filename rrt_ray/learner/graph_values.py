@@ -37,6 +37,23 @@ def auto_resolution(obs: np.ndarray, next_obs: np.ndarray, low: np.ndarray, span
     return 0.0 if grid_like else 0.5 * med
 
 
+def _bounds(both: np.ndarray, low, span) -> tuple[np.ndarray, np.ndarray]:
+    """The normalisation of the merge keys: the pool's own range unless given (a zero span counts as 1)."""
+    low = both.min(axis=0) if low is None else np.asarray(low, np.float64)
+    if span is None:
+        span = both.max(axis=0) - low
+    return low, np.where(np.asarray(span, np.float64) > 0, span, 1.0)
+
+
+def pool_resolution(data: Transitions, resolution: float | None) -> float:
+    """The merge cell a ForestGraph of `data` would use for `resolution` (None: the auto rule)."""
+    if resolution is not None:
+        return float(resolution)
+    obs, nxt = np.asarray(data.obs, np.float64), np.asarray(data.next_obs, np.float64)
+    low, span = _bounds(np.concatenate([obs, nxt]), None, None)
+    return auto_resolution(obs, nxt, low, span)
+
+
 @dataclass(frozen=True)
 class Backup:
     q: np.ndarray  # (V, A) Q of every vertex and action (fill where untried)
@@ -53,10 +70,7 @@ class ForestGraph:
         obs = np.asarray(data.obs, np.float64)
         nxt = np.asarray(data.next_obs, np.float64)
         both = np.concatenate([obs, nxt]) if len(obs) else np.zeros((0, obs.shape[1]))
-        self.low = both.min(axis=0) if low is None else np.asarray(low, np.float64)
-        if span is None:
-            span = both.max(axis=0) - self.low
-        self.span = np.where(np.asarray(span, np.float64) > 0, span, 1.0)
+        self.low, self.span = _bounds(both, low, span)
         self.resolution = auto_resolution(obs, nxt, self.low, self.span) if resolution is None else float(resolution)
         self.n_actions, self.gamma = int(n_actions), float(gamma)
         keys = self.keys(both)
@@ -148,6 +162,7 @@ class GraphTargets:
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)
         self._pessimistic: Backup | None = None
+        self._forest: tuple[ForestGraph, np.ndarray] | None = None
 
     def fill(self) -> np.ndarray | float:
         return self.learner.target_q(self.graph.vertex_obs) if self.refresh_every else self.low
@@ -173,6 +188,17 @@ class GraphTargets:
         if self._pessimistic is None:
             self._pessimistic = self.graph.backup(self.low)
         return self._pessimistic
+
+    def forest_values(self, resolution: float | None) -> tuple[ForestGraph, np.ndarray]:
+        """The graph the forest policy acts on and its lower-bound Q: this one where the cells agree, else the
+        pool merged again at `resolution` (once: lower-bound values never change)."""
+        if self._forest is None:
+            if pool_resolution(self.data, resolution) == self.graph.resolution:
+                self._forest = (self.graph, self.pessimistic().q)
+            else:
+                graph = ForestGraph(self.data, self.graph.n_actions, self.graph.gamma, resolution=resolution)
+                self._forest = (graph, graph.backup(self.low).q)
+        return self._forest
 
     def expert_batch(self, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         pick = self.expert[rng.integers(len(self.expert), size=min(size, len(self.expert)))] if len(

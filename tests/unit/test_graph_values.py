@@ -138,3 +138,30 @@ def test_the_forest_policy_leaves_vertices_that_know_no_path_above_the_floor_to_
     policy = ForestQ(g, b.q, net, floor=low)
     # 0 knows a path (action 0); 5 -> 6 leads nowhere better than the floor: the network's action 1
     assert policy(np.array([[0.0], [5.0]], np.float32)).argmax(axis=1).tolist() == [0, 1]
+
+
+def test_the_forest_policy_gets_its_own_cells_while_the_targets_merge_only_coinciding_states():
+    """learner.graph_resolution 0 (exact targets) beside eval.forest_resolution (the policy's lookup cells): two
+    graphs of one pool, each with lower-bound values; one graph when the cells agree."""
+    from types import SimpleNamespace
+
+    from rrt_ray.config import LearnerConfig
+    from rrt_ray.learner.graph_values import GraphTargets
+
+    # 0.01 -> 0.02 -> goal; 0.31 -> 0.32 (a dead end). Cells of 0.1 of the pool's range [0.01, 0.91] merge each pair
+    rows = [(0.01, 0, -1, 0.02, 0, 0), (0.02, 0, 0, 0.91, 1, 0), (0.31, 1, -1, 0.32, 0, 0)]
+    learner = SimpleNamespace(cfg=LearnerConfig(gamma=G, graph_resolution=0.0, tree_leaf="lower_bound"), n_actions=2)
+    targets = GraphTargets(edges(rows), learner, low=-1 / (1 - G), max_path=0)
+    assert targets.graph.resolution == 0.0 and targets.graph.n_vertices == 5
+    same, q_same = targets.forest_values(0.0)
+    assert same is targets.graph
+    np.testing.assert_array_equal(q_same, targets.pessimistic().q)
+
+    fresh = GraphTargets(edges(rows), learner, low=-1 / (1 - G), max_path=0)
+    cells, q = fresh.forest_values(0.1)
+    assert cells is not fresh.graph and cells.resolution == 0.1 and cells.n_vertices == 3
+    assert fresh.forest_values(0.1)[0] is cells  # built once
+    u = cells.vertex_of(np.array([[0.015]], np.float32))[0]
+    # the cell averages its two action-0 edges (a self-loop at -1 and the goal at 0): Q = (-1 + G Q + 0) / 2
+    assert q[u, 0] == pytest.approx(-0.5 / (1 - G / 2), abs=1e-4) and q[u, 1] == pytest.approx(-1 / (1 - G))  # lower-bound fill
+    assert fresh.graph.resolution == 0.0  # the targets' graph is untouched
