@@ -37,6 +37,12 @@ def ray_local():
     yield _ensure_ray()
 
 
+@pytest.fixture(scope="module")
+def ray_module():
+    """`ray_local` for a module-scoped fixture (a run several tests share)."""
+    yield _ensure_ray()
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _shutdown_ray_at_end():
     yield

@@ -140,43 +140,52 @@ def _resumed_at(err: str) -> int:
     return int(found.group(1)) if found else 0
 
 
-def test_resume_distributed_keeps_the_totals(ray_local, tmp_path, capfd):
-    class Interrupt(Exception):
-        pass
+class Interrupt(Exception):
+    pass
+
+
+INTERRUPTED = {**ONLINE, "learner.updates": 800, "learner.eval_every": 200}
+
+
+@pytest.fixture(scope="module")
+def interrupted_run(ray_module, tmp_path_factory):
+    """The online run below, stopped at update 600: after the loop's first checkpoint (update 400): the warm-up's
+    300 updates hold the evaluation at 200, and an interrupt there would leave no loop state, so the "resume"
+    would quietly start over. Run once; each test resumes its own copy (a run folder may be moved)."""
 
     def stop(row):
-        # after the loop's first checkpoint (update 400): the warm-up's 300 updates hold the evaluation at 200,
-        # and an interrupt there would leave no loop state, so the "resume" would quietly start over
         if row["updates"] == 600:
             raise Interrupt
 
-    cfg = build_config({}, {**ONLINE, "learner.updates": 800, "learner.eval_every": 200})
+    template = tmp_path_factory.mktemp("interrupted") / "run"
     with pytest.raises(Interrupt):
-        run(cfg, tmp_path / "run", on_row=stop)
-    assert (tmp_path / "run" / "checkpoint" / "rrt.npz").exists()
+        run(build_config({}, INTERRUPTED), template, on_row=stop)
+    assert (template / "checkpoint" / "rrt.npz").exists()
+    return template
+
+
+def copy_of(template, tmp_path):
+    import shutil
+
+    return shutil.copytree(template, tmp_path / "run")
+
+
+def test_resume_distributed_keeps_the_totals(ray_local, interrupted_run, tmp_path, capfd):
+    run_dir = copy_of(interrupted_run, tmp_path)
     capfd.readouterr()
-    _, summary = run(cfg, None, resume=tmp_path / "run")
+    _, summary = run(build_config({}, INTERRUPTED), None, resume=run_dir)
     assert _resumed_at(capfd.readouterr().err) >= 400
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 1400 and arm["updates"] == 800 and arm["tree"]["tree/transitions"] == 1100
-    with np.load(tmp_path / "run" / "buffers" / "rrt.npz") as z:
+    with np.load(run_dir / "buffers" / "rrt.npz") as z:
         assert len(z["action"]) == 1400
 
 
 @pytest.mark.parametrize("when", ["during", "after"])
-def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypatch, capfd, when):
+def test_actor_killed_while_it_restores_its_state(ray_local, interrupted_run, tmp_path, monkeypatch, capfd, when):
     """Resume: explorer 0 dies as it is handed its checkpointed forest, or just after (before its next grow
     returns). Its new life is rebuilt, and the run ends with the same totals, the death counted."""
-    class Interrupt(Exception):
-        pass
-
-    def stop(row):
-        if row["updates"] == 600:  # after the loop's checkpoint at 400 (200 is still in the warm-up's updates)
-            raise Interrupt
-
-    cfg = build_config({}, {**ONLINE, "learner.updates": 800, "learner.eval_every": 200})
-    with pytest.raises(Interrupt):
-        run(cfg, tmp_path / "run", on_row=stop)
+    run_dir = copy_of(interrupted_run, tmp_path)
     restore = ray_pool.RayPool.restore
     killed = []
 
@@ -190,14 +199,14 @@ def test_actor_killed_while_it_restores_its_state(ray_local, tmp_path, monkeypat
 
     monkeypatch.setattr(ray_pool.RayPool, "restore", kill_and_restore)
     capfd.readouterr()
-    _, summary = run(cfg, None, resume=tmp_path / "run")
+    _, summary = run(build_config({}, INTERRUPTED), None, resume=run_dir)
     err = capfd.readouterr().err
     assert _resumed_at(err) >= 400, err[-3000:]
     assert killed and "explorer 0 (rrt) died" in err, err[-3000:]
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 1400 and arm["updates"] == 800 and arm["tree"]["tree/transitions"] == 1100
     assert arm["explorer"]["explorer/restarts"] >= 1 and summary["explorer/restarts"] >= 1
-    with np.load(tmp_path / "run" / "buffers" / "rrt.npz") as z:
+    with np.load(run_dir / "buffers" / "rrt.npz") as z:
         assert len(z["action"]) == 1400
 
 
