@@ -11,6 +11,7 @@ check_result for what the sweep writes) once the CLI exists.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -257,25 +258,39 @@ def test_submit_sh_with_runtime_env_yaml_installs_package(head, tmp_path):
 
 
 @pytest.mark.ray
-def test_tiny_sweep_via_job_submit_matches_direct_sweep(head, tmp_path):
-    """`ray job submit -- rrt-ray sweep` on a real head gives the same result table as `rrt-ray sweep` here."""
+def test_tiny_sweep_via_job_submit_matches_direct_sweep(head, tmp_path, ray_local, monkeypatch, capsys):
+    """`ray job submit -- rrt-ray sweep` on a real head gives the same result table as `rrt-ray sweep` here.
+    The direct sweep is `rrt-ray sweep`'s main() in this process, on the tier's local Ray (2 CPUs, as a fresh
+    process would start), run while the job runs on the head: the two waited one after the other before."""
+    from rrt_ray import cli as rrt_cli
+
     job_out = tmp_path / "job_sweep"
     submission_id = f"rrt-ray-sweep-{int(time.time() * 1000)}"
-    r = _ray(head, "job", "submit", "--address", head.dashboard_url, "--submission-id", submission_id,
-             "--working-dir", str(REPO), "--runtime-env-json", json.dumps(RUNTIME_ENV), "--",
-             "rrt-ray", "sweep", "configs/sweeps/tiny.yaml", "--out", str(job_out), timeout=SUBMIT_TIMEOUT_S)
-    log = f"exit {r.returncode}\n--- stdout ---\n{r.stdout[-4000:]}\n--- stderr ---\n{r.stderr[-4000:]}"
-    assert r.returncode == 0, log
-    assert f"Job '{submission_id}' succeeded" in r.stdout, log
+    job = subprocess.Popen(["ray", "job", "submit", "--address", head.dashboard_url, "--submission-id", submission_id,
+                            "--working-dir", str(REPO), "--runtime-env-json", json.dumps(RUNTIME_ENV), "--",
+                            "rrt-ray", "sweep", "configs/sweeps/tiny.yaml", "--out", str(job_out)],
+                           env=head.env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        direct_out = tmp_path / "direct_sweep"
+        monkeypatch.chdir(REPO)
+        sigterm = signal.getsignal(signal.SIGTERM)  # main() installs its own handler: give pytest's back
+        try:
+            code = rrt_cli.main(["sweep", "configs/sweeps/tiny.yaml", "--out", str(direct_out)])
+        finally:
+            signal.signal(signal.SIGTERM, sigterm)
+        direct_log = capsys.readouterr()
+        assert code == 0, direct_log.err[-4000:]
+        stdout, stderr = job.communicate(timeout=SUBMIT_TIMEOUT_S)
+    finally:
+        if job.poll() is None:
+            job.kill()
+            job.communicate()
+    log = f"exit {job.returncode}\n--- stdout ---\n{stdout[-4000:]}\n--- stderr ---\n{stderr[-4000:]}"
+    assert job.returncode == 0, log
+    assert f"Job '{submission_id}' succeeded" in stdout, log
     summaries = sorted(job_out.glob("tiny/*/run/summary.json"))
     assert len(summaries) == 3, log  # rrt x K in {1, 5}, dqn once
     job_table = (job_out / "tiny" / "report" / "report.csv").read_text()
-
-    direct_out = tmp_path / "direct_sweep"
-    env = {k: v for k, v in head.env.items() if k != "RAY_ADDRESS"}  # a local Ray of its own, not the head
-    d = subprocess.run([sys.executable, "-m", "rrt_ray", "sweep", "configs/sweeps/tiny.yaml", "--out", str(direct_out)],
-                       capture_output=True, text=True, timeout=SUBMIT_TIMEOUT_S, cwd=REPO, env=env)
-    assert d.returncode == 0, d.stderr[-4000:]
     assert (direct_out / "tiny" / "report" / "report.csv").read_text() == job_table
 
 
