@@ -84,13 +84,15 @@ def test_trial_killed_twice_resumes_from_its_tune_checkpoint_with_the_same_total
     assert log.count("resuming the online loop from its checkpoint") == 2, log[-3000:]  # ...from a checkpoint...
     summary = json.loads((trial / "run" / "summary.json").read_text())  # ...and the last retry finished it
 
+    # the uninterrupted run, inline in this process (`rrt-ray run`'s own path, its --set parsing included): only
+    # the trial's process deaths are the point here, not a second process start-up
+    from rrt_ray.arms.run import run
+    from rrt_ray.config import load_config
+
     direct = tmp_path / "direct"
-    overrides = ["run.mode=online", "run.arms=[rrt]", "run.seed=0", *[f"{kv.split(':')[0].strip()}={kv.split(':', 1)[1].strip()}"
-                                                                      for kv in LONGER.split(", ")]]
-    cmd = [sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_online.yaml"), "--out", str(direct)]
-    for o in overrides:
-        cmd += ["--set", o]
-    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, timeout=300)
+    overrides = ["run.mode=online", "run.arms=[rrt]", "run.seed=0",
+                 *[f"{kv.split(':')[0].strip()}={kv.split(':', 1)[1].strip()}" for kv in LONGER.split(", ")]]
+    run(load_config(ROOT / "configs/cartpole_online.yaml", overrides), direct)
     want = json.loads((direct / "summary.json").read_text())["arms"]["rrt"]
     got = summary["arms"]["rrt"]
     for key in ("env_steps", "env_steps_by_phase", "updates"):
