@@ -1,10 +1,12 @@
 """The CLI through a subprocess with a tiny budget (CleanRL-style smoke test)."""
 
+import csv
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -13,10 +15,23 @@ TINY = ["--set", "learner.updates=20", "--set", "learner.eval_every=10", "--set"
         "--set", "network.hidden=[32]"]
 
 
-def test_run_writes_config_csv_summary_and_buffers(tmp_path):
-    out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One tiny `rrt-ray run` of the quick config, shared: its files are checked below, and it is the first of
+    the two runs test_same_config_same_numbers compares."""
+    out = tmp_path_factory.mktemp("tiny") / "run"
     proc = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"),
                            *TINY, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    return proc, out
+
+
+def evaluation_rows(out):
+    with open(out / "evaluations.csv") as fh:
+        return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(fh)]
+
+
+def test_run_writes_config_csv_summary_and_buffers(tiny_run):
+    proc, out = tiny_run
     assert proc.returncode == 0, proc.stderr
     assert "| rrt |" in proc.stdout and "| dqn |" in proc.stdout
     saved = yaml.safe_load((out / "config.yaml").read_text())
@@ -44,18 +59,14 @@ def test_version():
     assert proc.returncode == 0 and proc.stdout == f"rrt-ray {rrt_ray.__version__}\n"
 
 
-def test_same_config_same_numbers(tmp_path):
+def test_same_config_same_numbers(tiny_run, tmp_path):
     """Fixed seeds make a run repeatable: every evaluation row matches (wall time aside)."""
-    import csv
-
-    tables = []
-    for k in range(2):
-        out = tmp_path / f"r{k}"
-        subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"), *TINY,
-                        "--out", str(out)], check=True, capture_output=True, timeout=300)
-        with open(out / "evaluations.csv") as fh:
-            tables.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(fh)])
-    assert tables[0] == tables[1]
+    first_proc, first = tiny_run
+    assert first_proc.returncode == 0, first_proc.stderr
+    out = tmp_path / "again"
+    subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(ROOT / "configs/cartpole_quick.yaml"), *TINY,
+                    "--out", str(out)], check=True, capture_output=True, timeout=300)
+    assert evaluation_rows(first) == evaluation_rows(out)
 
 
 def test_learning_options_run_end_to_end(tmp_path):
