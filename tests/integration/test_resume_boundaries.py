@@ -147,7 +147,20 @@ def test_cli_resume_after_a_signal_past_every_arm_boundary(reference, tmp_path, 
     assert proc.returncode == expected, err[-3000:]
     if sig != "SIGKILL":
         assert f"continue with: rrt-ray run --resume {out}" in err, err[-2000:]
-    done = subprocess.run(_cli("--resume", str(out)), cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
+    # the command it names, `rrt-ray run --resume DIR`, in this process: the signal needs a real process, the
+    # resume reads only the folder (and a second process start-up per case cost ~4 s)
+    assert cli_main("run", "--resume", out) == 0
     assert_same_run(reference, out)
+
+
+def cli_main(*argv) -> int:
+    """`rrt-ray ARGV` in this process: its exit code; the SIGTERM handler main() installs is taken back."""
+    from rrt_ray import cli
+
+    sigterm = signal.getsignal(signal.SIGTERM)
+    try:
+        return cli.main([str(a) for a in argv])
+    except SystemExit as exit_:
+        return exit_.code
+    finally:
+        signal.signal(signal.SIGTERM, sigterm)
