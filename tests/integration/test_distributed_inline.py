@@ -78,33 +78,51 @@ def test_restart_seeds_are_deterministic_and_distinct():
     assert restart_seed(seed, 0) is seed  # the first life keeps the seed spawned from the run seed
 
 
-def test_online_inline_counts_every_step(tmp_path):
-    cfg = build_config({}, TINY_ONLINE)
-    _, summary = run(cfg, tmp_path / "run")
+@pytest.fixture(scope="module")
+def full_online(tmp_path_factory) -> tuple[Path, dict]:
+    """One uninterrupted TINY_ONLINE run: checked itself, and the reference the resumed runs must reproduce."""
+    return run(build_config({}, TINY_ONLINE), tmp_path_factory.mktemp("full") / "run")
+
+
+def cli_main(*argv) -> int:
+    """`rrt-ray ARGV` in this process: its exit code; the SIGTERM handler main() installs is taken back."""
+    from rrt_ray import cli
+
+    sigterm = signal.getsignal(signal.SIGTERM)
+    try:
+        return cli.main([str(a) for a in argv])
+    except SystemExit as exit_:
+        return exit_.code
+    finally:
+        signal.signal(signal.SIGTERM, sigterm)
+
+
+def test_online_inline_counts_every_step(full_online):
+    run_dir, summary = full_online
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 700 and arm["env_steps_by_phase"] == {"warmup": 100, "tree": 600}
     assert arm["updates"] == 300
     assert arm["tree"]["tree/transitions"] == 600 and arm["tree"]["tree/reembeds"] >= (300 - 50) // 20  # syncs after the warm-up updates
     assert arm["explorer"]["explorer/weights_lag_max"] >= 0 and "explorer/restarts" in arm["explorer"]
-    assert len(load_buffer(tmp_path / "run")["action"]) == 700
+    assert len(load_buffer(run_dir)["action"]) == 700
 
 
-def test_resume_inline_gives_the_uninterrupted_buffer(tmp_path, capsys):
+def test_resume_inline_gives_the_uninterrupted_buffer(full_online, tmp_path, capsys):
     cfg = build_config({}, TINY_ONLINE)
-    run(cfg, tmp_path / "full")
+    full = full_online[0]
     with pytest.raises(Interrupt):
         run(cfg, tmp_path / "cut", on_row=interrupt_at(3))  # dies after the 2nd post-start evaluation
     assert (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()
     _, summary = run(cfg, None, resume=tmp_path / "cut")
     assert "resuming the online loop from its checkpoint at update 100" in capsys.readouterr().err
-    assert_same_buffers(tmp_path / "full", tmp_path / "cut")
-    csv_full = (tmp_path / "full" / "evaluations.csv").read_text().splitlines()
+    assert_same_buffers(full, tmp_path / "cut")
+    csv_full = (full / "evaluations.csv").read_text().splitlines()
     csv_cut = (tmp_path / "cut" / "evaluations.csv").read_text().splitlines()
     strip = lambda lines: [",".join(c for i, c in enumerate(l.split(",")) if i != 4) for l in lines]  # noqa: E731
     assert strip(csv_full) == strip(csv_cut)  # same rows, once each (wall_s column aside)
     assert not (tmp_path / "cut" / "checkpoint" / "rrt.npz").exists()  # the arm finished
     # the selected snapshot so far travelled in the loop's checkpoint: the same policy file comes out
-    with np.load(tmp_path / "full" / "policies" / "rrt.npz") as a, np.load(tmp_path / "cut" / "policies" / "rrt.npz") as b:
+    with np.load(full / "policies" / "rrt.npz") as a, np.load(tmp_path / "cut" / "policies" / "rrt.npz") as b:
         assert sorted(a.files) == sorted(b.files)
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
@@ -119,7 +137,7 @@ def test_resume_refuses_a_different_config(tmp_path):
         run(other, None, resume=tmp_path / "cut")
 
 
-def test_cli_resume_after_sigkill(tmp_path):
+def test_cli_resume_after_sigkill(tmp_path, capsys):
     """The real thing: `rrt-ray run` killed with SIGKILL mid-run, then `rrt-ray run --resume DIR`."""
     cfg_path = tmp_path / "online.yaml"
     overrides = {**TINY_ONLINE, "learner.updates": 1200, "tree.n_samples": 1200, "learner.eval_every": 100}
@@ -138,10 +156,10 @@ def test_cli_resume_after_sigkill(tmp_path):
         pytest.fail(f"run ended before its first checkpoint: {proc.stderr.read().decode()[-2000:]}")
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = subprocess.run([*cli, "--resume", str(out)], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "resuming the online loop" in done.stderr
+    # the resume in this process: the kill needs a real process, the resume reads only the folder
+    capsys.readouterr()
+    assert cli_main("run", "--resume", out) == 0
+    assert "resuming the online loop" in capsys.readouterr().err
     run(cfg, tmp_path / "full")
     assert_same_buffers(tmp_path / "full", out)
 
@@ -172,7 +190,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_cli_resume_after_the_driver_dies_mid_checkpoint_write(tmp_path):
+def test_cli_resume_after_the_driver_dies_mid_checkpoint_write(full_online, tmp_path, capsys):
     """The driver (the learner's process) SIGKILLed halfway through writing its 2nd checkpoint: the 1st stays whole,
     `rrt-ray run --resume DIR` continues from it and ends with the uninterrupted run's buffer."""
     cfg_path = tmp_path / "online.yaml"
@@ -187,9 +205,7 @@ def test_cli_resume_after_the_driver_dies_mid_checkpoint_write(tmp_path):
     assert torn.exists() and torn.stat().st_size > 0  # the write it died in
     first = checkpoint.load_tree(out / "checkpoint" / "rrt.npz")  # the one before is whole (checksum checked)
     assert int(first["received"]) > 0
-    done = subprocess.run([sys.executable, "-m", "rrt_ray", "run", "--resume", str(out)], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "resuming the online loop from its checkpoint at update 100" in done.stderr
-    run(cfg, tmp_path / "full")
-    assert_same_buffers(tmp_path / "full", out)
+    capsys.readouterr()
+    assert cli_main("run", "--resume", out) == 0  # in this process: only the kill needs a real one
+    assert "resuming the online loop from its checkpoint at update 100" in capsys.readouterr().err
+    assert_same_buffers(full_online[0], out)
