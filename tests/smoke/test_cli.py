@@ -120,9 +120,9 @@ def test_ideal_pool_benchmark_runs(tmp_path):
 def test_tree_growth_benchmark_runs():
     """benchmarks/tree_growth.py at tiny sizes: the growth table (both searches, two batch sizes) and the
     alternating marginal-cost table, whose ratios are positive numbers."""
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/tree_growth.py"), "--sizes", "300", "1000",
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/tree_growth.py"), "--sizes", "200", "400",
                            "--envs", "MountainCar-v0", "--batches", "1", "4", "--searches", "exact", "kdtree",
-                           "--rounds", "1", "--chunk", "200"], capture_output=True, text=True, timeout=300)
+                           "--rounds", "1", "--chunk", "100"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     rows = [line for line in proc.stdout.splitlines() if line.startswith("| MountainCar-v0 |")]
     assert len(rows) == 2 * 2 * 2 + 2  # search x batch x size, then one marginal row per batch
