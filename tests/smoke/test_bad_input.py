@@ -339,13 +339,13 @@ def test_section_override_merges_into_the_section(tmp_path, cli_main):
     assert tree["rollout_k"] == 3 and tree["temperature"] == 3.0  # merged, not replaced by the defaults
 
 
-def test_overwrite_replaces_an_earlier_run(finished_run, tmp_path):
+def test_overwrite_replaces_an_earlier_run(finished_run, tmp_path, cli_main):
     run = tmp_path / "run"
     shutil.copytree(finished_run, run)
     (run / "notes.txt").write_text("mine")
-    proc = cli("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "run.seed=3", "--out", run,
-               "--overwrite", cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    code, _, err = cli_main("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "run.seed=3", "--out", run,
+                            "--overwrite", cwd=tmp_path)
+    assert code == 0, err
     summary = json.loads((run / "summary.json").read_text())
     assert list(summary["arms"]) == ["fixed_buffer"] and summary["seed"] == 3
     rows = (run / "evaluations.csv").read_text().strip().splitlines()[1:]
@@ -369,11 +369,11 @@ def test_divergence_stops_the_run_with_one_line_and_the_summary_says_so(tmp_path
     assert report.returncode == 2 and "1 diverged arm(s), stopped before they finished" in report.stderr
 
 
-def test_divergence_warn_goes_on_and_records_it(tmp_path):
+def test_divergence_warn_goes_on_and_records_it(tmp_path, cli_main):
     out = tmp_path / "run"
-    proc = cli("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "learner.lr=1e6",
-               "--set", "learner.on_divergence=warn", "--out", out, cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    code, _, err = cli_main("run", QUICK, *TINY, "--set", "run.arms=[fixed_buffer]", "--set", "learner.lr=1e6",
+                            "--set", "learner.on_divergence=warn", "--out", out, cwd=tmp_path)
+    assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["diverged"][0]["arm"] == "fixed_buffer:train"
     assert "fixed_buffer" in summary["arms"]
