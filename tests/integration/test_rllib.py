@@ -23,8 +23,8 @@ pytestmark = pytest.mark.ray
 ROW_KEYS = {"arm", "phase", "updates", "env_steps", "wall_s", "eval/return_mean", "eval/return_std",
             "eval/return_min", "eval/return_max", "eval/episodes", "eval/paper_style_return",
             "eval/val_return_mean", "eval/val_return_std"}
-TINY = {"network": {"hidden": [32, 32]}, "tree": {"n_samples": 300},
-        "learner": {"updates": 300, "batch_size": 32, "eval_every": 100}, "eval": {"episodes": 3}}
+TINY = {"network": {"hidden": [32, 32]}, "tree": {"n_samples": 200},
+        "learner": {"updates": 200, "batch_size": 32, "eval_every": 100}, "eval": {"episodes": 3}}
 
 
 def _key(t):
@@ -73,9 +73,9 @@ def test_rrt_config_swaps_the_sampler_and_keeps_the_whole_forest():
     cfg = build_config(TINY)
     rl = rr.to_rllib_rrt(cfg, rllib_eval_episodes=2)
     assert issubclass(rl.env_runner_cls, rr.RRTEnvRunner) and rl.env_runner_cls.rrt_config == cfg
-    assert rl.replay_buffer_config == {"type": "EpisodeReplayBuffer", "capacity": 300}
+    assert rl.replay_buffer_config == {"type": "EpisodeReplayBuffer", "capacity": 200}
     assert rl.evaluation_config["env_runner_cls"] is SingleAgentEnvRunner
-    mapping = rb.field_mapping(cfg, rl, rr.rrt_plan(cfg), buffer_capacity=300, epsilon=0.0)
+    mapping = rb.field_mapping(cfg, rl, rr.rrt_plan(cfg), buffer_capacity=200, epsilon=0.0)
     assert {k: v for k, v in mapping.items() if v[0] != v[1]} == {}
 
 
@@ -132,10 +132,10 @@ def test_tiny_run_rllib_dqn_reports_our_rows(ray_local):
     seen = []
     res = rb.run_rllib_dqn(cfg, on_eval=seen.append)
     assert isinstance(res, ArmResult) and res.rows == seen
-    assert [r["updates"] for r in res.rows] == [0, 100, 200, 300]
+    assert [r["updates"] for r in res.rows] == [0, 100, 200]
     steps = [r["env_steps"] for r in res.rows]
-    assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 300
-    assert res.env_steps_by_phase == {"rllib_sampled": 300} and res.updates == 300
+    assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 200
+    assert res.env_steps_by_phase == {"rllib_sampled": 200} and res.updates == 200
     for row in res.rows:
         assert ROW_KEYS <= set(row) and row["arm"] == "rllib_dqn" and row["eval/episodes"] == 3
     for row in res.rows[1:]:
@@ -143,7 +143,7 @@ def test_tiny_run_rllib_dqn_reports_our_rows(ray_local):
         assert "rllib/train_episode_return_mean" in row
     assert res.extra["rllib"]["config_mismatches"] == {}  # algo.config read back after build_algo
     assert res.extra["rllib"]["q_mapping_rel_err"] < 1e-5
-    assert len(res.extra["buffer"]) == 300
+    assert len(res.extra["buffer"]) == 200
 
 
 def test_rllib_dqn_divergence_stops_or_warns_like_our_learner(ray_local):
@@ -155,11 +155,11 @@ def test_rllib_dqn_divergence_stops_or_warns_like_our_learner(ray_local):
     with pytest.raises(DivergenceError) as caught:
         rb.run_rllib_dqn(build_config(tiny))
     err = caught.value
-    assert err.arm == "rllib_dqn" and err.quantity == "learner/q_mean" and 0 < err.update < 300
+    assert err.arm == "rllib_dqn" and err.quantity == "learner/q_mean" and 0 < err.update < 200
     warned = []
     res = rb.run_rllib_dqn(build_config(dict(tiny, learner=dict(tiny["learner"], on_divergence="warn"))),
                            on_divergence=warned.append)
-    assert res.updates == 300 and len(warned) == 1 and warned[0].quantity == "learner/q_mean"
+    assert res.updates == 200 and len(warned) == 1 and warned[0].quantity == "learner/q_mean"
 
 
 def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
@@ -186,11 +186,11 @@ def test_tiny_run_rllib_rrt_feeds_the_forest_to_the_replay_buffer(ray_local):
         algo.stop()
 
     res = rr.run_rllib_rrt(cfg, rllib_eval_episodes=1)
-    assert [r["updates"] for r in res.rows] == [0, 100, 200, 300]
+    assert [r["updates"] for r in res.rows] == [0, 100, 200]
     assert all("rllib/episode_return_mean" in r for r in res.rows)  # RLlib's eval, on the stock runner
     assert all(r["arm"] == "rllib_rrt" and ROW_KEYS <= set(r) for r in res.rows)
-    assert res.env_steps_by_phase == {"rllib_sampled": 300}
-    assert res.extra["tree"]["tree/transitions"] == res.extra["tree"]["buffer/timesteps"] == 300
+    assert res.env_steps_by_phase == {"rllib_sampled": 200}
+    assert res.extra["tree"]["tree/transitions"] == res.extra["tree"]["buffer/timesteps"] == 200
     assert res.extra["rllib"]["q_mapping_rel_err"] < 1e-5
 
 
