@@ -335,3 +335,13 @@ def test_an_adapter_on_image_observations_is_refused_when_built(plugin):
     plugin("chain_img", source)
     msg = one_line_error("chain_img:Chain-v0")  # make_env: the run's memory check builds it before anything is written
     assert "observation space Box(8, 8, 3) is not supported" in msg and msg.startswith("env.id='chain_img:Chain-v0'")
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.yaml")))
+def test_every_example_config_validates(name, monkeypatch):
+    """The shipped examples load as written (strict keys, their plug-in env importable from examples/)."""
+    from rrt_ray.config import load_config
+
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    cfg = load_config(str(EXAMPLES / name))
+    assert registry.get_spec(cfg.env.id).id == cfg.env.id.split(":")[-1]
