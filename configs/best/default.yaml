@@ -4,12 +4,14 @@
 # the baselines' env steps, learner.updates, learner.eval_every) are derived by the rule --print-config shows.
 # The tree: classic RRT (euclidean_state, no guide, so every env step is the tree's), every untried action of
 # each expanded node tried (expand: all), K = 5; a state the forest already holds is not expanded again
-# (revisits: skip; in a grid world the forest then exhausts a layout and resets into new ones). The learner: offline double DQN on inputs scaled by the
-# observation bounds, with graph-value targets: the forest merged into a graph, value iteration over its
-# edges with untried actions at the lowest return the rewards allow, max with TD (optimality tightening),
-# plus a margin loss on the forest's goal paths. Each evaluation also scores the forest policy (the graph's
-# values at the observation's vertex, the network's elsewhere); the validation seeds pick the snapshot,
-# network or forest. Graph values need a deterministic env (others are refused).
+# (revisits: skip; in a grid world the forest then exhausts a layout and resets into new ones). The learner:
+# offline double DQN on inputs scaled by the observation bounds, with graph-value targets: the forest's
+# coinciding states merged into a graph, value iteration over its edges with untried actions at the lowest
+# return the rewards allow, max with TD (optimality tightening). No margin loss on the forest's goal paths
+# (learner.margin_weight stays 0: on seeds 0-1 it cost MountainCar's validation means -113.0 / -110.7 against
+# -103.8 / -100.7 without it, and Acrobot was no better with it; docs/learning.md). Each evaluation also
+# scores the forest policy (the graph's values at the observation's vertex, the network's elsewhere); the
+# validation seeds pick the snapshot, network or forest. Graph values need a deterministic env (others are refused).
 run:
   name: default
   seed: 0
@@ -30,7 +32,6 @@ learner:
   clip_targets: true
   target: td_graph_bound
   tree_leaf: lower_bound
-  margin_weight: 1.0
 guide:
   pool_size: 0
 tree:

@@ -230,3 +230,24 @@ def test_fourier_features_fold_the_input_scaling_and_numpy_matches_torch():
     other.set_weights(weights)
     with torch.no_grad():
         np.testing.assert_allclose(other(torch.as_tensor(obs)).numpy(), want, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0])
+def test_the_margin_loss_makes_the_expert_action_lead_only_when_it_is_on(weight):
+    """learner.margin_weight: beside TD on other states, the expert's (obs, action) pairs get a large margin
+    (DQfD): after training, the expert action leads by about the margin there; with weight 0 nothing pulls it."""
+    cfg = Config(learner={"lr": 1e-2, "gamma": 0.0, "batch_size": 2, "target": "graph", "margin_weight": weight,
+                          "margin": 0.8}, network={"hidden": [16]})
+    learner = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
+    expert_obs = np.array([[0.5, -0.5]], np.float32)
+    batch = {"obs": np.eye(2, dtype=np.float32), "action": np.array([0, 1]), "reward": np.zeros(2, np.float32),
+             "next_obs": np.eye(2, dtype=np.float32), "terminated": np.array([True, True]),
+             "graph_target": np.zeros(2, np.float32), "expert_obs": expert_obs, "expert_action": np.array([1])}
+    before = learner.q(torch.as_tensor(expert_obs)).detach()[0]
+    for _ in range(300):
+        learner.update(batch)
+    q = learner.q(torch.as_tensor(expert_obs)).detach()[0]
+    if weight:
+        assert float(q[1] - q[0]) >= 0.8 - 1e-2
+    else:
+        assert float(q[1] - q[0]) < 0.8 and not torch.equal(q, before)  # trained, but no margin
