@@ -149,7 +149,9 @@ class GraphTargets:
     """Graph-value targets beside a fixed pool (slot i = data[i]), and the goal paths' (obs, action) pairs.
 
     Recomputed whenever the fill it bootstraps from (the target net, tree_leaf: target_q) may have changed,
-    warm-started from the last values; computed once with lower-bound fill (then they never change)."""
+    warm-started from the last values; computed once with lower-bound fill (then they never change).
+    max_path: the longest goal path to follow (the env's time limit); 0 where termination is not success
+    (CartPole's pole falling): then there are no goal paths at all."""
 
     def __init__(self, data: Transitions, learner, low: float | None, max_path: int):
         cfg = learner.cfg
@@ -171,7 +173,8 @@ class GraphTargets:
         start = None if self.result is None else self.result.v
         self.result = self.graph.backup(self.fill(), start=start)
         self.targets = self.graph.edge_targets(self.result.v).astype(np.float32)
-        self.expert = self.graph.goal_edges(self.result.q, self.max_path)
+        # a terminated edge is a goal only where termination is success: elsewhere it is a failure to avoid
+        self.expert = self.graph.goal_edges(self.result.q, self.max_path) if self.max_path > 0 else self.expert
 
     def at(self, index: np.ndarray, update: int) -> np.ndarray:
         if self.result is None or (self.refresh_every and update % self.refresh_every == 0):

@@ -165,3 +165,21 @@ def test_the_forest_policy_gets_its_own_cells_while_the_targets_merge_only_coinc
     # the cell averages its two action-0 edges (a self-loop at -1 and the goal at 0): Q = (-1 + G Q + 0) / 2
     assert q[u, 0] == pytest.approx(-0.5 / (1 - G / 2), abs=1e-4) and q[u, 1] == pytest.approx(-1 / (1 - G))  # lower-bound fill
     assert fresh.graph.resolution == 0.0  # the targets' graph is untouched
+
+
+def test_no_goal_paths_where_termination_is_failure():
+    """max_path 0 (CartPole: the episode terminates when the pole falls): a vertex whose greedy edge terminates is
+    no goal path, so the margin loss gets none; with a time limit (termination = success) it is one."""
+    from types import SimpleNamespace
+
+    from rrt_ray.config import LearnerConfig
+    from rrt_ray.learner.graph_values import GraphTargets
+
+    rows = [(0, 0, 1, 1, 0, 0), (1, 0, 1, 2, 1, 0), (1, 1, 1, 3, 1, 0)]  # from 1 every tried action terminates
+    learner = SimpleNamespace(cfg=LearnerConfig(gamma=G, tree_leaf="lower_bound"), n_actions=2)
+    failure = GraphTargets(edges(rows), learner, low=0.0, max_path=0)
+    failure.refresh()
+    assert len(failure.expert) == 0
+    goal = GraphTargets(edges(rows), learner, low=0.0, max_path=10)
+    goal.refresh()
+    assert len(goal.expert) == 2  # 0 -> 1, and 1's greedy terminating edge
