@@ -1,4 +1,5 @@
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -18,3 +19,16 @@ def random_weights(obs_dim, n_actions, hidden=(64, 64), seed=0):
 
     torch.manual_seed(seed)
     return QNetwork(obs_dim, n_actions, list(hidden)).get_weights()
+
+
+def cli_main(*argv) -> int:
+    """`rrt-ray ARGV` in this process: its exit code; the SIGTERM handler main() installs is taken back."""
+    from rrt_ray import cli
+
+    sigterm = signal.getsignal(signal.SIGTERM)
+    try:
+        return cli.main([str(a) for a in argv])
+    except SystemExit as exit_:
+        return exit_.code
+    finally:
+        signal.signal(signal.SIGTERM, sigterm)

@@ -14,6 +14,7 @@ import pytest
 
 from rrt_ray.arms.run import run
 from rrt_ray.config import build_config
+from tests.conftest import cli_main
 from rrt_ray.runs import checkpoint
 from rrt_ray.distributed.ray_pool import restart_seed
 
@@ -82,19 +83,6 @@ def test_restart_seeds_are_deterministic_and_distinct():
 def full_online(tmp_path_factory) -> tuple[Path, dict]:
     """One uninterrupted TINY_ONLINE run: checked itself, and the reference the resumed runs must reproduce."""
     return run(build_config({}, TINY_ONLINE), tmp_path_factory.mktemp("full") / "run")
-
-
-def cli_main(*argv) -> int:
-    """`rrt-ray ARGV` in this process: its exit code; the SIGTERM handler main() installs is taken back."""
-    from rrt_ray import cli
-
-    sigterm = signal.getsignal(signal.SIGTERM)
-    try:
-        return cli.main([str(a) for a in argv])
-    except SystemExit as exit_:
-        return exit_.code
-    finally:
-        signal.signal(signal.SIGTERM, sigterm)
 
 
 def test_online_inline_counts_every_step(full_online):

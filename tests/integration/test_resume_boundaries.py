@@ -23,6 +23,7 @@ import pytest
 
 from rrt_ray.arms.run import run
 from rrt_ray.config import build_config
+from tests.conftest import cli_main
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -151,16 +152,3 @@ def test_cli_resume_after_a_signal_past_every_arm_boundary(reference, tmp_path, 
     # resume reads only the folder (and a second process start-up per case cost ~4 s)
     assert cli_main("run", "--resume", out) == 0
     assert_same_run(reference, out)
-
-
-def cli_main(*argv) -> int:
-    """`rrt-ray ARGV` in this process: its exit code; the SIGTERM handler main() installs is taken back."""
-    from rrt_ray import cli
-
-    sigterm = signal.getsignal(signal.SIGTERM)
-    try:
-        return cli.main([str(a) for a in argv])
-    except SystemExit as exit_:
-        return exit_.code
-    finally:
-        signal.signal(signal.SIGTERM, sigterm)
