@@ -4,8 +4,8 @@
 
 Grows the rrt arm's forest as the paper protocol does (benchmarks/tree_diagnostics.py), merges it into a
 graph (rrt_ray/learner/graph_values.py, at eval.forest_resolution: the forest policy's cells), runs value
-iteration with pessimistic fill, and scores the greedy policy of those values with the one evaluator (test seeds, standard rewards), with
-no network: an observation whose vertex the forest lacks takes action 0. With --exact-bfs (discrete,
+iteration with pessimistic fill, and scores the greedy policy of those values with the one evaluator (test
+seeds, standard rewards), with no network: an observation whose vertex the forest lacks takes action 0. With --exact-bfs (discrete,
 deterministic envs with few states) it also enumerates the env's true reachable graph from the forest's roots
 and the test starts, and compares the forest's values with the true optimal values on the forest's vertices.
 """
