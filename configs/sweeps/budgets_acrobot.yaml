@@ -1,7 +1,8 @@
-# Paper Table 2 on Acrobot: sample budgets N in {10k, 50k}, 5 seeds, the paper's hyperparameters. For the
+# Paper Table 2 on Acrobot: sample budgets N in {10k, 50k}, 3 seeds (5 where time
+# allows), the paper's hyperparameters. For the
 # public code's conditions add --set env.reward_shaping=public_code --set env.max_episode_steps=1000.
 base: ../acrobot.yaml
-arms: [rrt, fixed_buffer, dqn, rllib_dqn]
-seeds: [0, 1, 2, 3, 4]
+arms: [rrt, fixed_buffer, dqn]  # the paper's three rows; add rllib_dqn for the RLlib peer
+seeds: [0, 1, 2]
 grid:
   tree.n_samples: [10000, 50000]

@@ -1,7 +1,8 @@
-# Paper Table 2 on MountainCar: sample budgets N in {50k, 100k}, 5 seeds, the paper's hyperparameters. For
+# Paper Table 2 on MountainCar: sample budgets N in {50k, 100k}, 3 seeds (5 where time
+# allows), the paper's hyperparameters. For
 # the public code's conditions add --set env.reward_shaping=public_code --set env.max_episode_steps=200.
 base: ../mountaincar.yaml
-arms: [rrt, fixed_buffer, dqn, rllib_dqn]
-seeds: [0, 1, 2, 3, 4]
+arms: [rrt, fixed_buffer, dqn]  # the paper's three rows; add rllib_dqn for the RLlib peer
+seeds: [0, 1, 2]
 grid:
   tree.n_samples: [50000, 100000]
