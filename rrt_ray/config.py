@@ -170,6 +170,9 @@ class TreeConfig(_Section):
     """K: steps per rollout from the nearest node"""
     temperature: float = Field(default=1.0, gt=0)
     """tau of the rollout policy softmax(Q / tau); node features stay softmax(Q) (the paper)"""
+    uniform_share: float = Field(default=0.0, ge=0, le=1)
+    """share of rollouts that pick their untried actions uniformly instead of by softmax(Q / tau) (drawn per
+    rollout); 0 = every rollout follows the guide (the paper). With guide Q = 0 (no guide) both are uniform"""
     metric: Literal["cosine_softmax_q", "euclidean_state"] = "cosine_softmax_q"
     """nearest-node similarity: cosine of softmax-Q (the paper), or Euclidean in the state normalised by the
     bounds (classic RRT; needs no guide)"""
@@ -270,8 +273,9 @@ class ExplorerConfig(_Section):
     """transitions per grow() call (the unit that crosses to the learner; per actor when distributed)"""
     warmup_steps: int = Field(default=0, ge=0)
     """online mode: random-walk steps before the tree starts (counted, learnt on before the first grow)"""
-    updates_per_sample: float = Field(default=1.0, gt=0)
-    """online mode: gradient updates per collected transition; learner.updates is the total, any left run after the budget"""
+    updates_per_sample: Optional[float] = Field(default=1.0, gt=0)
+    """online mode: gradient updates per collected transition; learner.updates is the total, any left run after the
+    budget; None = learner.updates spread evenly over the budget (warm-up + tree.n_samples)"""
     max_restarts: int = Field(default=3, ge=0)
     """Ray restarts per explorer actor; each new life is re-seeded, re-synced and logged"""
 
@@ -346,7 +350,8 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
-BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size; baselines.dqn_env_steps = "
+BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size (run.mode online: S - explorer.warmup_steps); "
+               "baselines.dqn_env_steps = "
                "baselines.fixed_buffer_size = S; learner.updates = clamp(S // 8, 2000, 8000); "
                "learner.eval_every = updates // 20 (only where the config leaves them unset)")
 
@@ -363,8 +368,13 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     given = lambda section, key: isinstance(data.get(section), dict) and data[section].get(key) is not None
     pool = int((data.get("guide") or {}).get("pool_size", GuideConfig().pool_size)) if isinstance(
         data.get("guide"), dict) else GuideConfig().pool_size
+    if data["run"].get("mode") == "online":  # no guide online: the warm-up's random walk is the other phase
+        section = data.get("explorer") if isinstance(data.get("explorer"), dict) else {}
+        pool, what = int(section.get("warmup_steps", ExplorerConfig().warmup_steps)), "explorer.warmup_steps"
+    else:
+        what = "guide.pool_size"
     if steps - pool < 1:
-        raise ConfigError(f"run.env_steps={steps}: must exceed guide.pool_size={pool} (the tree needs steps of its own)")
+        raise ConfigError(f"run.env_steps={steps}: must exceed {what}={pool} (the tree needs steps of its own)")
     updates = int((data.get("learner") or {}).get("updates")) if given("learner", "updates") else \
         min(max(steps // 8, 2000), 8000)
     derived = {"tree.n_samples": steps - pool, "baselines.dqn_env_steps": steps,
@@ -416,9 +426,9 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.guide.pool_size == 0 and cfg.tree.metric != "euclidean_state":
         raise ConfigError(f"guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state' "
                           f"(got {cfg.tree.metric!r}; the Q metrics embed nodes with the guide's Q)")
-    if cfg.learner.target != "td" and cfg.run.mode == "online":
-        raise ConfigError(f"learner.target={cfg.learner.target!r}: graph targets are computed on fixed pools; "
-                          f"run.mode='online' (a growing buffer) allows only 'td'")
+    if cfg.learner.target == "graph" and cfg.run.mode == "online":
+        raise ConfigError(f"learner.target={cfg.learner.target!r}: in run.mode='online' the newest transitions have "
+                          f"no graph value yet; use 'td_graph_bound' (TD where the graph has none) or 'td'")
     rllib = [a for a in cfg.run.arms if a.startswith("rllib")]
     if cfg.network.input_features != "none" and rllib:
         raise ConfigError(f"network.input_features={cfg.network.input_features!r}: our arms only; RLlib's MLP has no "

@@ -42,3 +42,6 @@ class Transitions:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def first(self, n: int) -> "Transitions":
+        return type(self)(**{f.name: getattr(self, f.name)[:n] for f in fields(self)})

@@ -22,6 +22,8 @@ from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures
 from rrt_ray.learner import DQNLearner
+from rrt_ray.learner.forest_policy import ForestQ
+from rrt_ray.learner.network import NumpyQ
 
 
 @dataclass
@@ -112,6 +114,16 @@ class Context:
             self.recorder.log(row)
         return row
 
+    def evaluate_forest(self, arm: str, graph, learner: DQNLearner, env_steps: int, t0: float,
+                        metrics: dict | None = None) -> dict:
+        """The same snapshot acting through the forest where it holds the state (eval.forest_policy): a
+        `forest` row, kept like any other for the snapshot selection."""
+        cells, q = graph.forest_values(self.cfg.eval.forest_resolution)
+        policy = ForestQ(cells, q, NumpyQ(learner.get_weights()[1], self.cfg.network.activation), floor=graph.low)
+        seen = {**(metrics or {}), "graph/forest_vertices": float(cells.n_vertices),
+                "graph/forest_resolution": cells.resolution}
+        return self.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy)
+
     def keep(self, row: dict, weights, forest=None) -> None:
         """Hold the weights of the row select_snapshot will pick among this arm:phase's rows (best validation
         mean, ties the earliest); without validation seeds, the latest. Only a better row replaces them."""
@@ -119,6 +131,18 @@ class Context:
         held = self.kept.get(key)
         if VAL_KEY not in row or held is None or improves(row, held["row"]):
             self.kept[key] = {"row": row, "weights": weights, "forest": forest}
+
+    def kept_state(self, arm: str) -> dict:
+        """The arm's kept snapshots as arrays, for a checkpoint (a forest policy as its `arrays()`)."""
+        return {k: {**v, "forest": v["forest"].arrays() if v.get("forest") is not None else None}
+                for k, v in self.kept.items() if k.split(":", 1)[0] == arm}
+
+    def load_kept(self, state: dict) -> None:
+        for key, v in state.items():
+            forest = v.get("forest")
+            if forest is not None:
+                forest = ForestQ.from_arrays(forest, NumpyQ(v["weights"], self.cfg.network.activation))
+            self.kept[key] = {**v, "forest": forest}
 
     def take_kept(self, arm: str, phase: str) -> dict | None:
         """The arm's kept snapshot of `phase`; every snapshot it kept is let go (its weights are done)."""

@@ -2,6 +2,7 @@
 
     warm-up   W random-walk steps into the buffer (explorer.warmup_steps, counted), learnt on
     loop      merge every batch that has arrived, each transition exactly once; its actor grows the next
+              (learner.target td_graph_bound: rebuild the graph values once the buffer grew by a quarter)
               learn explorer.updates_per_sample updates per collected transition (the rest at the end)
               publish (version, weights) every explorer.sync_every updates: the forests re-embed
               evaluate every learner.eval_every updates; checkpoint after it
@@ -21,6 +22,7 @@ from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.collect import CollectionPool, InlinePool, worker_factory
 from rrt_ray.distributed.pool import make_pool
+from rrt_ray.learner.graph_values import GrowingGraphTargets
 from rrt_ray.runs import checkpoint as ckpt
 from rrt_ray.types import Transitions
 
@@ -112,6 +114,7 @@ class _State:
     received: int = 0  # tree transitions merged
     workers: list | None = None  # each explorer's checkpointed state, when resuming
     restarts: list = field(default_factory=list)
+    graph: GrowingGraphTargets | None = None  # learner.target td_graph_bound: values over the buffer so far
 
 
 def run_rrt_online(ctx: Context) -> ArmResult:
@@ -127,10 +130,11 @@ def run_rrt_online(ctx: Context) -> ArmResult:
     with ctx.bar(cfg.tree.n_samples, "rrt:online env steps") as bar:
         bar.update(s.received)
         while feed.collecting or s.learner.updates < U:
-            # 1. merge what the explorers sent: every transition once, staleness logged
+            # 1. merge what the explorers sent: every transition once, staleness logged; graph values over it
             _merge(s, feed.take(), bar)
+            _rebuild_graph(s, final=not feed.collecting)
             # 2. learn at the configured ratio (3. publish, evaluate); after the budget, the rest
-            due = min(U, int(e.updates_per_sample * len(s.buffer))) if feed.collecting else U
+            due = min(U, int(_ratio(cfg) * len(s.buffer))) if feed.collecting else U
             evaluated = _learn(ctx, s, pool, due)
             # 4. checkpoint at a loop boundary, so a resumed run continues exactly from here
             if evaluated and ctx.checkpoint is not None:
@@ -143,7 +147,19 @@ def run_rrt_online(ctx: Context) -> ArmResult:
     return ArmResult(rows=s.rows, env_steps_by_phase={"warmup": warm, "tree": len(s.buffer) - warm},
                      updates=s.learner.updates, wall_s=time.perf_counter() - s.t0,
                      extra={"tree": merge_stats(stats), "explorer": {**s.lag.summary(), "explorer/restarts": restarts},
+                            **({"graph": s.graph.stats()} if s.graph is not None else {}),
                             "buffer": s.buffer.contents()})
+
+
+def _ratio(cfg) -> float:
+    """Updates per collected transition: explorer.updates_per_sample, or learner.updates spread over the budget."""
+    e = cfg.explorer
+    return e.updates_per_sample or cfg.learner.updates / (e.warmup_steps + cfg.tree.n_samples)
+
+
+def _rebuild_graph(s: _State, final: bool) -> None:
+    if s.graph is not None and s.graph.due(len(s.buffer), final):
+        s.graph.rebuild(s.buffer.contents())
 
 
 def _merge(s: _State, batches: list[Transitions], bar) -> None:
@@ -158,15 +174,26 @@ def _learn(ctx: Context, s: _State, pool, due: int) -> bool:
     e, lc = ctx.cfg.explorer, ctx.cfg.learner
     evaluated = False
     while s.learner.updates < due:
-        metrics = s.learner.update(s.buffer.sample(lc.batch_size, s.rng))
+        batch = s.buffer.sample(lc.batch_size, s.rng)
+        if s.graph is not None:
+            batch["graph_target"] = s.graph.at(batch["index"], update=s.learner.updates)
+        metrics = s.learner.update(batch)
         if s.learner.updates % e.sync_every == 0:
             s.published = s.learner.get_weights()
             if pool is not None:  # one ray.put; every actor re-embeds its forest with the new Q
                 pool.set_weights(*s.published)
         if s.learner.updates % lc.eval_every == 0 or s.learner.updates == lc.updates:
-            s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, {**metrics, **s.lag.recent()}))
+            _evaluate(ctx, s, {**metrics, **s.lag.recent()})
             evaluated = True
     return evaluated
+
+
+def _evaluate(ctx: Context, s: _State, metrics: dict | None = None) -> None:
+    """The network's greedy policy; with eval.forest_policy and graph values, also the forest policy."""
+    s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, metrics))
+    if ctx.cfg.eval.forest_policy and s.graph is not None and s.graph.current is not None:
+        s.rows.append(ctx.evaluate_forest(ARM, s.graph.current, s.learner, len(s.buffer), s.t0,
+                                          {**(metrics or {}), **s.graph.stats()}))
 
 
 def _save(ctx: Context, s: _State, pool: CollectionPool) -> None:
@@ -180,11 +207,13 @@ def _save(ctx: Context, s: _State, pool: CollectionPool) -> None:
         "restarts": pool.restart_counts,
         "restart_events": ctx.restart_events,
         "received": int(s.received),
+        "graph_size": int(s.graph.size) if s.graph is not None else 0,
+        "graph_builds": int(s.graph.builds) if s.graph is not None else 0,
         "lag_hist": {str(k): v for k, v in s.lag.hist.items()},
         "rows": s.rows,
         "eval_env_steps": int(ctx.evaluator.env_steps),
         "wall_s": time.perf_counter() - s.t0,
-        "kept": {k: v for k, v in ctx.kept.items() if k.split(":", 1)[0] == ARM},  # its policy so far
+        "kept": ctx.kept_state(ARM),  # its policy so far
     })
 
 
@@ -194,15 +223,23 @@ def _start(ctx: Context) -> _State:
     learner = ctx.new_learner()
     s = _State(learner=learner, buffer=UniformReplay(e.warmup_steps + cfg.tree.n_samples, ctx.obs_dim),
                rng=np.random.default_rng(ctx.seeds.minibatch), published=learner.get_weights(), rows=[],
-               lag=Lag(), t0=time.perf_counter())
-    s.rows.append(ctx.evaluate(ARM, "online", learner, 0, s.t0))
+               lag=Lag(), t0=time.perf_counter(), graph=_graph(ctx, learner))
+    _evaluate(ctx, s)
     if e.warmup_steps:
         # in the driver whatever the mode: milliseconds here, seconds to start a pool of actors
         walker = InlinePool([worker_factory("random", cfg, ctx.seeds.guide_pool)])
         s.buffer.add(walker.grow(e.warmup_steps))
+        _rebuild_graph(s, final=False)
         # learn on the warm-up first, so the forest starts from a Q that has seen data
-        _learn(ctx, s, None, min(cfg.learner.updates, int(e.updates_per_sample * len(s.buffer))))
+        _learn(ctx, s, None, min(cfg.learner.updates, int(_ratio(cfg) * len(s.buffer))))
     return s
+
+
+def _graph(ctx: Context, learner) -> GrowingGraphTargets | None:
+    if learner.value_target != "td_graph_bound":
+        return None
+    return GrowingGraphTargets(learner, ctx.q_bounds[0] if ctx.q_bounds else None,
+                               max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
 
 
 def _restore(ctx: Context, saved: dict) -> _State:
@@ -216,11 +253,14 @@ def _restore(ctx: Context, saved: dict) -> _State:
     s = _State(learner=learner, buffer=buffer, rng=rng, rows=saved["rows"], lag=Lag(saved["lag_hist"]),
                published=(saved["published"]["version"], saved["published"]["weights"]),
                t0=time.perf_counter() - saved["wall_s"], received=saved["received"], workers=saved["workers"],
-               restarts=saved["restarts"])
+               restarts=saved["restarts"], graph=_graph(ctx, learner))
+    if s.graph is not None and saved.get("graph_size", 0):  # the values the interrupted run was training on
+        s.graph.rebuild(buffer.contents().first(saved["graph_size"]))
+        s.graph.builds = saved["graph_builds"]
     if ctx.recorder is not None:  # the resumed run's CSV was cut back to the finished arms
         ckpt.replay_rows(ctx.recorder, s.rows)
     ctx.evaluator.env_steps = saved["eval_env_steps"]
-    ctx.kept.update(saved.get("kept", {}))  # the selected snapshot so far: the policy file comes out the same
+    ctx.load_kept(saved.get("kept", {}))  # the selected snapshot so far: the policy file comes out the same
     ctx.restart_events[:] = saved["restart_events"]
     print(f"[rrt-ray] {ARM}: resuming the online loop from its checkpoint at update {learner.updates}, "
           f"{len(buffer):,} env steps", file=sys.stderr)

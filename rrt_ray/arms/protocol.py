@@ -20,9 +20,7 @@ from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import DQNLearner
-from rrt_ray.learner.forest_policy import ForestQ
 from rrt_ray.learner.graph_values import GraphTargets
-from rrt_ray.learner.network import NumpyQ
 from rrt_ray.types import Transitions
 
 
@@ -61,11 +59,7 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     def evaluate(metrics=None) -> None:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
         if forest:  # the same snapshot acting through the forest where it holds the state
-            cells, q = graph.forest_values(ctx.cfg.eval.forest_resolution)
-            policy = ForestQ(cells, q, NumpyQ(learner.get_weights()[1], ctx.cfg.network.activation), floor=graph.low)
-            seen = {**(metrics or {}), **graph.stats(), "graph/forest_vertices": float(cells.n_vertices),
-                    "graph/forest_resolution": cells.resolution}
-            rows.append(ctx.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy))
+            rows.append(ctx.evaluate_forest(arm, graph, learner, env_steps, t0, {**(metrics or {}), **graph.stats()}))
 
     rows: list[dict] = []
     evaluate()

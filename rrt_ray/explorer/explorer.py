@@ -3,7 +3,8 @@
     while fewer than N transitions:
         target  <- a random state, embedded
         nearest <- argmax over valid nodes of similarity(feature(node), target), ties broken at random
-        for K steps: take an untried action ~ softmax(Q/tau), add the child, stop at the episode's end
+        for K steps: take an untried action ~ softmax(Q/tau) (uniform in a tree.uniform_share of rollouts),
+                     add the child, stop at the episode's end
                      (tree.revisits = skip: also at a state the forest already held)
                      (tree.expand = all: also try every other untried action from the same restored
                       state, each a counted env step, then go on from the sampled action's child)
@@ -40,6 +41,7 @@ class Explorer:
         self._span = np.asarray(self.high - self.low, np.float64)
         # read once per step: the config's attributes, and buffers the one-at-a-time step writes its rows into
         self._temperature = float(tree_cfg.temperature)
+        self._uniform_share = float(tree_cfg.uniform_share)
         self._cosine = tree_cfg.metric == "cosine_softmax_q"
         self._expand_all = tree_cfg.expand == "all"
         rows = tree_cfg.rollout_batch * (self.env.n_actions if self._expand_all else 1)  # a step's children, at most
@@ -53,7 +55,7 @@ class Explorer:
         self._targets = np.zeros((0, self.forest.feat_dim), np.float32)
         self._probs = np.zeros((rows, self.env.n_actions), np.float32)  # the children's embedding (_step)
         self._feats = np.zeros((rows, self.forest.feat_dim), np.float32)
-        self._active: list[list[int]] = []  # [node, steps left] of unfinished rollouts
+        self._active: list[list[int]] = []  # [node, steps left, uniform] of unfinished rollouts
         self.env_steps = 0
         self.extra_roots = 0
         self.reembeds = 0
@@ -132,11 +134,15 @@ class Explorer:
         take = min(m, len(self._targets))
         targets, self._targets = self._targets[:take], self._targets[take:]
         nodes = self.forest.nearest_many(targets, self.rng, exclude=[r[0] for r in self._active])
-        self._active.extend([node, self.cfg.rollout_k] for node in nodes)
+        self._active.extend([node, self.cfg.rollout_k, self._uniform()] for node in nodes)
         if len(nodes) < take:  # the targets after the one that found nothing are kept for later
             self._targets = np.concatenate((targets[len(nodes) + 1:], self._targets))
             self.extra_roots += 1
-            self._active.append([self._add_root(), self.cfg.rollout_k])
+            self._active.append([self._add_root(), self.cfg.rollout_k, self._uniform()])
+
+    def _uniform(self) -> int:
+        """1 for a rollout that ignores the guide (tree.uniform_share); draws nothing at share 0 (the paper's stream)."""
+        return int(self._uniform_share > 0 and self.rng.random() < self._uniform_share)
 
     def _step(self, budget: int) -> int:
         """One step of every active rollout (up to `budget` children): pick the actions (an untried one per
@@ -151,7 +157,8 @@ class Explorer:
             counts = (~forest.tried[starts]).sum(axis=1)
             starts = starts[: int(np.searchsorted(np.cumsum(counts), budget, side="left")) + 1]
         picks = self._picks[: len(starts)]
-        step_kernels.pick_actions(forest.probs, forest.tried, starts, self.rng.random(len(starts)), picks)
+        uniform = np.fromiter((r[2] for r in active[: len(starts)]), np.bool_, len(starts))
+        step_kernels.pick_actions(forest.probs, forest.tried, starts, self.rng.random(len(starts)), uniform, picks)
         if self._expand_all:  # the sampled action first, then the node's other untried ones
             movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
             for rollout, node, action in zip(active, starts.tolist(), picks.tolist()):
@@ -207,7 +214,7 @@ class Explorer:
     def set_state(self, state: dict) -> None:
         self.forest.load_state_dict(state["forest"])
         self.rng.bit_generator.state = state["rng"]
-        self._active = [list(r) for r in state["active"]]
+        self._active = [[*r, 0][:3] for r in state["active"]]  # a checkpoint from before uniform_share: guided
         self._targets = state["targets"]
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]

@@ -212,3 +212,35 @@ class GraphTargets:
         r = self.result
         return {"graph/vertices": float(self.graph.n_vertices), "graph/resolution": self.graph.resolution,
                 "graph/sweeps": float(r.sweeps if r else 0), "graph/goal_path_edges": float(len(self.expert))}
+
+
+class GrowingGraphTargets:
+    """Graph targets beside a buffer that only grows (online mode; slot i = the i-th transition collected).
+
+    Rebuilt over everything collected once the buffer has grown by `growth` since the last build (and on
+    `final`), so a rebuild costs O(total) about log(N)/log(1 + growth) times in a run. Slots newer than the
+    last build have no graph value yet: -inf, which td_graph_bound's max turns into plain TD."""
+
+    def __init__(self, learner, low: float | None, max_path: int, growth: float = 0.25):
+        self.learner, self.low, self.max_path, self.growth = learner, low, max_path, float(growth)
+        self.current: GraphTargets | None = None
+        self.size = 0
+        self.builds = 0
+
+    def due(self, n: int, final: bool = False) -> bool:
+        return n > self.size and (final or self.current is None or n >= self.size * (1.0 + self.growth))
+
+    def rebuild(self, data: Transitions) -> None:
+        self.current = GraphTargets(data, self.learner, self.low, self.max_path)
+        self.size, self.builds = len(data), self.builds + 1
+
+    def at(self, index: np.ndarray, update: int) -> np.ndarray:
+        out = np.full(len(index), -np.inf, np.float32)
+        if self.current is not None:
+            inside = index < self.size
+            out[inside] = self.current.at(index[inside], update)
+        return out
+
+    def stats(self) -> dict[str, float]:
+        base = self.current.stats() if self.current is not None else {}
+        return {**base, "graph/builds": float(self.builds), "graph/covered": float(self.size)}

@@ -17,24 +17,24 @@ from numba import njit
 
 
 @njit(cache=True)
-def pick_actions(probs, tried, nodes, u, out):
+def pick_actions(probs, tried, nodes, u, uniform, out):
     """An untried action per node, into out[:len(nodes)], from softmax(Q/tau) renormalised over the untried
-    ones: the first untried action whose running sum passes u * total (u ~ U(0, 1), one per node); the last
-    untried one where rounding lets none pass."""
+    ones (uniformly over them where uniform[r]): the first untried action whose running sum passes u * total
+    (u ~ U(0, 1), one per node); the last untried one where rounding lets none pass."""
     k, n = len(nodes), probs.shape[1]
     for r in range(k):
         i = nodes[r]
         total = 0.0
         for a in range(n):
             if not tried[i, a]:
-                total += np.float64(probs[i, a])
+                total += 1.0 if uniform[r] else np.float64(probs[i, a])
         x = u[r] * total
         run, pick = 0.0, -1
         for a in range(n):
             if tried[i, a]:
                 continue
             pick = a
-            run += np.float64(probs[i, a])
+            run += 1.0 if uniform[r] else np.float64(probs[i, a])
             if x < run:
                 break
         out[r] = pick

@@ -57,8 +57,8 @@ def test_yaml_file_errors(tmp_path):
 
 @pytest.mark.parametrize("data, message", [
     ({"guide": {"pool_size": 0}}, "guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state'"),
-    ({"learner": {"target": "td_graph_bound"}, "run": {"mode": "online"}},
-     "learner.target='td_graph_bound': graph targets are computed on fixed pools"),
+    ({"learner": {"target": "graph"}, "run": {"mode": "online"}},
+     "learner.target='graph': in run.mode='online' the newest transitions have no graph value yet"),
 ])
 def test_learning_option_cross_checks(data, message):
     from rrt_ray.config import build_config
