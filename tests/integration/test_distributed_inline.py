@@ -116,6 +116,43 @@ def test_resume_inline_gives_the_uninterrupted_buffer(full_online, tmp_path, cap
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
+# best/online's recipe in miniature: state-space forest, guided rollouts with a uniform share, graph targets
+# over the growing buffer, the forest policy scored beside the network
+TINY_ONLINE_GRAPH = {**TINY_ONLINE, "tree.metric": "euclidean_state", "tree.expand": "all", "tree.revisits": "skip",
+                     "tree.temperature": 1.0, "tree.uniform_share": 0.5, "guide.pool_size": 0,
+                     "learner.target": "td_graph_bound", "learner.tree_leaf": "lower_bound",
+                     "eval.forest_policy": True, "eval.validation_episodes": 5, "network.input_norm": "obs_bounds"}
+
+
+def test_online_graph_targets_resume_to_the_uninterrupted_run(tmp_path, capsys):
+    cfg = build_config({}, TINY_ONLINE_GRAPH)
+    full, summary = run(cfg, tmp_path / "full")
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps"] == 700 and arm["graph"]["graph/covered"] == 700  # the last build saw everything
+    assert 2 <= arm["graph"]["graph/builds"] <= 20  # rebuilt as the buffer grew by a quarter, not every merge
+    phases = [r["phase"] for r in summary_rows(full)]
+    assert phases.count("forest") == phases.count("online") - 1  # the forest scored at every evaluation with a graph
+    with pytest.raises(Interrupt):
+        run(cfg, tmp_path / "cut", on_row=interrupt_at(4))
+    _, resumed = run(cfg, None, resume=tmp_path / "cut")
+    assert "resuming the online loop from its checkpoint" in capsys.readouterr().err
+    assert resumed["arms"]["rrt"]["graph"] == arm["graph"]
+    assert_same_buffers(full, tmp_path / "cut")
+    strip = lambda path: [",".join(c for i, c in enumerate(l.split(",")) if i != 4)  # noqa: E731
+                          for l in (path / "evaluations.csv").read_text().splitlines()]
+    assert strip(full) == strip(tmp_path / "cut")
+    with np.load(full / "policies" / "rrt.npz") as a, np.load(tmp_path / "cut" / "policies" / "rrt.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def summary_rows(run_dir: Path) -> list[dict]:
+    import csv
+    with open(run_dir / "evaluations.csv") as f:
+        return list(csv.DictReader(f))
+
+
 def test_resume_refuses_a_different_config(tmp_path):
     cfg = build_config({}, TINY_ONLINE)
     with pytest.raises(Interrupt):

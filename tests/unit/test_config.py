@@ -94,3 +94,7 @@ def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale()
         build_config({"run": {"env_steps": 20000}, "tree": {"n_samples": 5}})
     with pytest.raises(ConfigError, match=r"run.env_steps=100: must exceed guide.pool_size=5000"):
         build_config({"run": {"env_steps": 100}})
+    online = {"run": {"env_steps": 20000, "mode": "online"}, "explorer": {"warmup_steps": 500}}
+    assert build_config(online).tree.n_samples == 19500  # online: after the warm-up's random walk, no guide pool
+    with pytest.raises(ConfigError, match=r"run.env_steps=100: must exceed explorer.warmup_steps=500"):
+        build_config({**online, "run": {"env_steps": 100, "mode": "online"}})

@@ -183,3 +183,31 @@ def test_no_goal_paths_where_termination_is_failure():
     goal = GraphTargets(edges(rows), learner, low=0.0, max_path=10)
     goal.refresh()
     assert len(goal.expert) == 2  # 0 -> 1, and 1's greedy terminating edge
+
+
+def test_growing_targets_rebuild_by_a_quarter_and_leave_the_newest_transitions_to_td():
+    """Online mode: graph values over the buffer so far, rebuilt once it grew by `growth`; the slots collected
+    after the last build get -inf (td_graph_bound's max then keeps TD); a final build covers everything."""
+    from types import SimpleNamespace
+
+    from rrt_ray.config import LearnerConfig
+    from rrt_ray.learner.graph_values import GraphTargets, GrowingGraphTargets
+
+    chain = [(float(i), 0, -1, float(i + 1), i == 9, 0) for i in range(10)]  # 0 -> 1 -> ... -> 10, the last terminates
+    learner = SimpleNamespace(cfg=LearnerConfig(gamma=G, tree_leaf="lower_bound"), n_actions=2)
+    growing = GrowingGraphTargets(learner, low=-1 / (1 - G), max_path=0, growth=0.25)
+    assert growing.due(4) and not growing.due(0)
+    growing.rebuild(edges(chain[:4]))
+    assert not growing.due(4, final=True)  # nothing new since the build
+    assert growing.due(5) and growing.due(4 + 1, final=True)  # 5 >= 4 * 1.25
+    growing.growth = 0.5
+    assert not growing.due(5) and growing.due(5, final=True) and growing.due(6)
+    growing.growth = 0.25
+    t = growing.at(np.array([0, 3, 4, 9]), update=0)
+    assert np.isneginf(t[2:]).all()  # collected after the build
+    alone = GraphTargets(edges(chain[:4]), learner, low=-1 / (1 - G), max_path=0)
+    np.testing.assert_allclose(t[:2], alone.at(np.array([0, 3]), update=0))
+    growing.rebuild(edges(chain))
+    assert growing.builds == 2 and growing.stats()["graph/covered"] == 10
+    full = growing.at(np.arange(10), update=0)
+    np.testing.assert_allclose(full[::-1][:3], [-1, -1 - G, -1 - G - G * G], rtol=1e-5)  # back from the goal

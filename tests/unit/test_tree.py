@@ -239,6 +239,35 @@ def test_expand_all_tries_every_action_and_counts_each_step():
         np.testing.assert_array_equal(env.step_from(f.state[p], int(f.elapsed[p]), int(f.action[i])).state, f.state[i])
 
 
+def test_a_uniform_rollout_ignores_the_guide_among_the_untried_actions():
+    """pick_actions: softmax(Q/tau) renormalised over the untried actions, or uniform over them where flagged."""
+    probs = np.array([[0.98, 0.01, 0.01]] * 2, np.float32)
+    tried = np.array([[False, False, False], [True, False, False]])
+    u = np.random.default_rng(0).random(6000)
+    picks = {}
+    for flag in (False, True):
+        for node in (0, 1):
+            out = np.zeros(len(u), np.int64)
+            step_kernels.pick_actions(probs, tried, np.full(len(u), node), u, np.full(len(u), flag), out)
+            picks[flag, node] = np.bincount(out, minlength=3) / len(u)
+    np.testing.assert_allclose(picks[False, 0], [0.98, 0.01, 0.01], atol=0.01)
+    np.testing.assert_allclose(picks[True, 0], [1 / 3] * 3, atol=0.02)
+    np.testing.assert_allclose(picks[False, 1], [0, 0.5, 0.5], atol=0.02)  # the tried action is never picked
+    np.testing.assert_allclose(picks[True, 1], [0, 0.5, 0.5], atol=0.02)
+
+
+def test_uniform_share_draws_the_share_of_rollouts_and_nothing_at_zero():
+    guided = make_explorer("MountainCar-v0", rollout_k=4, n_samples=400, temperature=0.05)
+    again = make_explorer("MountainCar-v0", rollout_k=4, n_samples=400, temperature=0.05, uniform_share=0.0)
+    np.testing.assert_array_equal(guided.grow(400).action, again.grow(400).action)  # share 0: the paper's stream
+    mixed = make_explorer("MountainCar-v0", rollout_k=4, n_samples=4000, temperature=0.05, uniform_share=0.5)
+    flags = []
+    while len(flags) < 400:
+        mixed._start_rollouts(1)
+        flags.append(mixed._active.pop()[2])
+    assert 0.4 < np.mean(flags) < 0.6
+
+
 def test_expand_one_keeps_the_paper_single_action_per_step():
     ex = make_explorer("MountainCar-v0", rollout_k=4, n_samples=300, expand="one")
     ex.grow(300)
