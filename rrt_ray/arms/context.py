@@ -20,7 +20,7 @@ import torch
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures
+from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
 from rrt_ray.learner.network import NumpyQ
@@ -181,10 +181,16 @@ def arm_summary(result: ArmResult, threshold: float) -> dict:
     if forest:
         result.extra["forest_eval_return_mean"] = forest[-1]["eval/return_mean"]
         result.extra["forest_eval_return_std"] = forest[-1]["eval/return_std"]
+    solved = solve_row(evals, threshold)
+    # rows time their phase (an offline learner's clock starts after the forest is grown): shift them to the arm's
+    before = result.wall_s - max((float(r.get("wall_s", 0.0)) for r in evals), default=0.0)
     return {
         "eval_return_mean": last["eval/return_mean"],
         "eval_return_std": last["eval/return_std"],
         **selection_figures(evals, threshold),
+        # wall time and env steps of the arm when its first snapshot reached the threshold on the validation seeds
+        "solve_wall_s": None if solved is None or "wall_s" not in solved else round(float(solved["wall_s"]) + before, 2),
+        "solve_env_steps": None if solved is None or "env_steps" not in solved else int(solved["env_steps"]),
         "paper_style_best": max(r["eval/paper_style_return"] for r in evals),
         "env_steps": int(sum(result.env_steps_by_phase.values())),
         "env_steps_by_phase": result.env_steps_by_phase,

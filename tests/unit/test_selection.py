@@ -62,6 +62,17 @@ def test_arm_summary_reports_the_selected_rows_test_scores():
     assert not any("best" in k and k != "paper_style_best" for k in s)  # no max over test seeds as a result
 
 
+def test_time_to_solve_counts_the_arms_time_before_its_rows_clock_started():
+    """An offline learner's rows time its training; the forest was grown before: the solve time includes it."""
+    rows = [{**r, "wall_s": 10.0 * i, "env_steps": 500 * (i + 1)} for i, r in enumerate(ROWS)]
+    s = arm_summary(ArmResult(rows=rows, env_steps_by_phase={"tree": 10}, updates=400, wall_s=100.0 + 10 * (len(ROWS) - 1)),
+                    threshold=455)
+    solved = next(i for i, r in enumerate(ROWS) if r["updates"] == 100)
+    assert s["solve_wall_s"] == 100.0 + 10.0 * solved and s["solve_env_steps"] == 500 * (solved + 1)
+    assert arm_summary(ArmResult(rows=rows, env_steps_by_phase={}, updates=400, wall_s=1.0),
+                       threshold=10_000)["solve_wall_s"] is None
+
+
 @pytest.mark.parametrize("overrides, message", [
     ({"eval.validation_seed_base": 1_000_050},
      r"^eval.validation_seed_base=1000050: validation seeds 1000050..1000099 overlap the test seeds "
