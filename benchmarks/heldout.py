@@ -12,6 +12,7 @@ rate where the env has one), the phase it came from (network `fresh`, or `forest
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import statistics
 import subprocess
@@ -35,14 +36,32 @@ def run(args) -> None:
                 subprocess.run(cmd, stdout=subprocess.DEVNULL)
 
 
+def to_threshold(run_dir: Path, arm: str, a: dict, threshold: float) -> tuple[float, int] | None:
+    """(arm wall s, env steps) at the arm's first row whose validation mean reaches the threshold; None if none
+    does. The rows' clock starts with their phase (an offline learner's after the forest is grown), so each is
+    shifted by the arm's time before it (summaries written since carry the same figure as solve_wall_s)."""
+    with open(run_dir / "evaluations.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["arm"] == arm]
+    before = a["wall_s"] - max(float(r["wall_s"]) for r in rows)
+    hit = next((r for r in rows if r.get("eval/val_return_mean") and float(r["eval/val_return_mean"]) >= threshold), None)
+    return None if hit is None else (float(hit["wall_s"]) + before, int(float(hit["env_steps"])))
+
+
+def _hit(hit: tuple[float, int] | None) -> str:
+    return "—" if hit is None else f"{hit[0]:.0f} s, {hit[1]:,}"
+
+
 def table(args) -> None:
     rows: dict[tuple[str, str], list[tuple[int, dict]]] = {}
     for path in sorted(Path(args.dir).glob("*/*/summary.json")):
         summary = json.loads(path.read_text())
         for arm, a in summary["arms"].items():
-            rows.setdefault((summary["env"], arm), []).append((summary["seed"], a | {"threshold": summary["solved_threshold"]}))
-    print("| env | arm | seeds | selected test mean per seed | median | success rate per seed | solved | env steps | wall s (median) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+            hit = to_threshold(path.parent, arm, a, summary["solved_threshold"])
+            rows.setdefault((summary["env"], arm), []).append((summary["seed"], a | {
+                "threshold": summary["solved_threshold"], "to_threshold": hit}))
+    print("| env | arm | seeds | selected test mean per seed | median | success rate per seed | solved | env steps | "
+          "wall s (median) | to the threshold on validation: wall s / env steps per seed |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for (env, arm), runs in sorted(rows.items()):
         runs.sort(key=lambda r: r[0])
         means = [a["selected_eval_mean"] for _, a in runs]
@@ -53,7 +72,8 @@ def table(args) -> None:
         solved = sum(m >= a["threshold"] for m, (_, a) in zip(means, runs))
         print(f"| {env} | {arm} | {', '.join(str(s) for s, _ in runs)} | {per_seed} | {statistics.median(means):.1f} | "
               f"{succ} | {solved}/{len(runs)} | {runs[0][1]['env_steps']:,} | "
-              f"{statistics.median(a['wall_s'] for _, a in runs):.0f} |")
+              f"{statistics.median(a['wall_s'] for _, a in runs):.0f} | "
+              f"{' / '.join(_hit(a['to_threshold']) for _, a in runs)} |")
     print("\n(f: the validation seeds picked the forest policy's snapshot)")
 
 

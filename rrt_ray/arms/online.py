@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +28,7 @@ from rrt_ray.runs import checkpoint as ckpt
 from rrt_ray.types import Transitions
 
 ARM = "rrt"
+CLOCK = ("explorer/wait_s", "explorer/publish_s", "learner/update_s", "eval/wall_s", "graph/build_s")
 
 
 class Feed:
@@ -115,6 +117,8 @@ class _State:
     workers: list | None = None  # each explorer's checkpointed state, when resuming
     restarts: list = field(default_factory=list)
     graph: GrowingGraphTargets | None = None  # learner.target td_graph_bound: values over the buffer so far
+    # where the driver's wall time went: waiting for batches (inline: growing them), updates, evaluations, graphs
+    clock: dict = field(default_factory=lambda: dict.fromkeys(CLOCK, 0.0))
 
 
 def run_rrt_online(ctx: Context) -> ArmResult:
@@ -131,7 +135,9 @@ def run_rrt_online(ctx: Context) -> ArmResult:
         bar.update(s.received)
         while feed.collecting or s.learner.updates < U:
             # 1. merge what the explorers sent: every transition once, staleness logged; graph values over it
-            _merge(s, feed.take(), bar)
+            with _timed(s, "explorer/wait_s"):
+                batches = feed.take()
+            _merge(s, batches, bar)
             _rebuild_graph(s, final=not feed.collecting)
             # 2. learn at the configured ratio (3. publish, evaluate); after the budget, the rest
             due = min(U, int(_ratio(cfg) * len(s.buffer))) if feed.collecting else U
@@ -148,6 +154,7 @@ def run_rrt_online(ctx: Context) -> ArmResult:
                      updates=s.learner.updates, wall_s=time.perf_counter() - s.t0,
                      extra={"tree": merge_stats(stats), "explorer": {**s.lag.summary(), "explorer/restarts": restarts},
                             **({"graph": s.graph.stats()} if s.graph is not None else {}),
+                            "clock": {k: round(v, 2) for k, v in s.clock.items()},
                             "buffer": s.buffer.contents()})
 
 
@@ -157,9 +164,19 @@ def _ratio(cfg) -> float:
     return e.updates_per_sample or cfg.learner.updates / (e.warmup_steps + cfg.tree.n_samples)
 
 
+@contextmanager
+def _timed(s: _State, key: str):
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        s.clock[key] += time.perf_counter() - start
+
+
 def _rebuild_graph(s: _State, final: bool) -> None:
     if s.graph is not None and s.graph.due(len(s.buffer), final):
-        s.graph.rebuild(s.buffer.contents())
+        with _timed(s, "graph/build_s"):
+            s.graph.rebuild(s.buffer.contents())
 
 
 def _merge(s: _State, batches: list[Transitions], bar) -> None:
@@ -177,11 +194,13 @@ def _learn(ctx: Context, s: _State, pool, due: int) -> bool:
         batch = s.buffer.sample(lc.batch_size, s.rng)
         if s.graph is not None:
             batch["graph_target"] = s.graph.at(batch["index"], update=s.learner.updates)
-        metrics = s.learner.update(batch)
+        with _timed(s, "learner/update_s"):
+            metrics = s.learner.update(batch)
         if s.learner.updates % e.sync_every == 0:
             s.published = s.learner.get_weights()
-            if pool is not None:  # one ray.put; every actor re-embeds its forest with the new Q
-                pool.set_weights(*s.published)
+            if pool is not None:  # one ray.put; every actor re-embeds its forest with the new Q (inline: here)
+                with _timed(s, "explorer/publish_s"):
+                    pool.set_weights(*s.published)
         if s.learner.updates % lc.eval_every == 0 or s.learner.updates == lc.updates:
             _evaluate(ctx, s, {**metrics, **s.lag.recent()})
             evaluated = True
@@ -190,10 +209,11 @@ def _learn(ctx: Context, s: _State, pool, due: int) -> bool:
 
 def _evaluate(ctx: Context, s: _State, metrics: dict | None = None) -> None:
     """The network's greedy policy; with eval.forest_policy and graph values, also the forest policy."""
-    s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, metrics))
-    if ctx.cfg.eval.forest_policy and s.graph is not None and s.graph.current is not None:
-        s.rows.append(ctx.evaluate_forest(ARM, s.graph.current, s.learner, len(s.buffer), s.t0,
-                                          {**(metrics or {}), **s.graph.stats()}))
+    with _timed(s, "eval/wall_s"):
+        s.rows.append(ctx.evaluate(ARM, "online", s.learner, len(s.buffer), s.t0, metrics))
+        if ctx.cfg.eval.forest_policy and s.graph is not None and s.graph.current is not None:
+            s.rows.append(ctx.evaluate_forest(ARM, s.graph.current, s.learner, len(s.buffer), s.t0,
+                                              {**(metrics or {}), **s.graph.stats()}))
 
 
 def _save(ctx: Context, s: _State, pool: CollectionPool) -> None:
@@ -213,6 +233,7 @@ def _save(ctx: Context, s: _State, pool: CollectionPool) -> None:
         "rows": s.rows,
         "eval_env_steps": int(ctx.evaluator.env_steps),
         "wall_s": time.perf_counter() - s.t0,
+        "clock": s.clock,
         "kept": ctx.kept_state(ARM),  # its policy so far
     })
 
@@ -253,7 +274,8 @@ def _restore(ctx: Context, saved: dict) -> _State:
     s = _State(learner=learner, buffer=buffer, rng=rng, rows=saved["rows"], lag=Lag(saved["lag_hist"]),
                published=(saved["published"]["version"], saved["published"]["weights"]),
                t0=time.perf_counter() - saved["wall_s"], received=saved["received"], workers=saved["workers"],
-               restarts=saved["restarts"], graph=_graph(ctx, learner))
+               restarts=saved["restarts"], graph=_graph(ctx, learner),
+               clock={**dict.fromkeys(CLOCK, 0.0), **saved.get("clock", {})})
     if s.graph is not None and saved.get("graph_size", 0):  # the values the interrupted run was training on
         s.graph.rebuild(buffer.contents().first(saved["graph_size"]))
         s.graph.builds = saved["graph_builds"]
