@@ -5,6 +5,11 @@
 # rebuilt over everything collected once the buffer grew by a quarter (TD for the newest transitions).
 #   rrt-ray run best/online --set env.id=my_mod:MyEnv-v0 --set run.env_steps=20000 [--set explorer.num_actors=2]
 # run.env_steps is the one budget (every env step counted); learner.updates is spread evenly over it.
+# Chosen on seeds 0-1 (selected test mean; offline best/default: Acrobot -82.1 / -79.3, MountainCar -102.6 / -99.7):
+#   uniform_share 0:   Acrobot -86.9 / -89.7, MountainCar -101.8 / -118.3, SparseKeyDoor success 1.0 / 1.0
+#   uniform_share 0.5: Acrobot -89.3 / -81.8, MountainCar -116.9 / -125.5, SparseKeyDoor 1.0 / 1.0
+#   half the updates after the budget instead of all during it: share 0 -82.5 / -82.1, -125.9 / -102.1;
+#   share 0.5 -83.0 / -92.1, -100.9 / -130.4 (within the seeds' spread: the even split stays, one knob fewer)
 run:
   name: online
   seed: 0
@@ -31,7 +36,7 @@ guide:
 tree:
   rollout_k: 5
   temperature: 1.0
-  uniform_share: 0.5
+  uniform_share: 0.0      # 3 of 4 pairings above favour the fully guided rollouts
   metric: euclidean_state
   target: uniform_state
   expand: all
