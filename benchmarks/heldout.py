@@ -3,6 +3,7 @@
     python benchmarks/heldout.py run --config best/default --env SparsePointMaze-v0:20000 --seeds 2 3 4 5 6 \
         --arms rrt dqn sb3_dqn --out results/heldout
     python benchmarks/heldout.py table results/heldout          # markdown: per seed and median, per env and arm
+    python benchmarks/heldout.py forests results/heldout ...    # what each run's forest holds, and its policy's score
 
 Each run is its own folder (OUT/<env>/<arm>-seed<k>), skipped when its summary.json exists, so an interrupted
 batch continues where it stopped. The table reports the validation-selected snapshot's test mean (and success
@@ -77,6 +78,24 @@ def table(args) -> None:
     print("\n(f: the validation seeds picked the forest policy's snapshot)")
 
 
+def forests(args) -> None:
+    """What each run's forest holds (summary.json's tree/ figures) and what acting on it alone scores: the
+    forest policy's last evaluation (graph values where the forest holds the state, the network elsewhere)."""
+    print("| run | env | seed | goal transitions | distinct states | mean depth | forest policy, last (test mean) |")
+    print("|---|---|---|---|---|---|---|")
+    for d in args.dirs:
+        for path in sorted(Path(d).glob("*/*/summary.json")):
+            s = json.loads(path.read_text())
+            for arm, a in s["arms"].items():
+                tree = a.get("tree") or {}
+                if not tree:
+                    continue
+                forest = a.get("forest_eval_return_mean")
+                print(f"| {d} | {s['env']} | {s['seed']} | {tree.get('tree/goal_transitions', 0):,.0f} | "
+                      f"{tree.get('tree/distinct_states', 0):,.0f} | {tree.get('tree/depth_mean', 0):.1f} | "
+                      f"{'—' if forest is None else f'{forest:.1f}'} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -89,8 +108,10 @@ def main() -> None:
     r.add_argument("--out", default="results/heldout")
     t = sub.add_parser("table")
     t.add_argument("dir")
+    f = sub.add_parser("forests")
+    f.add_argument("dirs", nargs="+")
     args = ap.parse_args()
-    run(args) if args.cmd == "run" else table(args)
+    {"run": run, "table": table, "forests": forests}[args.cmd](args)
 
 
 if __name__ == "__main__":
