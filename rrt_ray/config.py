@@ -366,13 +366,14 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     except (TypeError, ValueError):
         return {}  # the model's own validation names the bad value
     given = lambda section, key: isinstance(data.get(section), dict) and data[section].get(key) is not None
-    pool = int((data.get("guide") or {}).get("pool_size", GuideConfig().pool_size)) if isinstance(
-        data.get("guide"), dict) else GuideConfig().pool_size
-    if data["run"].get("mode") == "online":  # no guide online: the warm-up's random walk is the other phase
-        section = data.get("explorer") if isinstance(data.get("explorer"), dict) else {}
-        pool, what = int(section.get("warmup_steps", ExplorerConfig().warmup_steps)), "explorer.warmup_steps"
-    else:
-        what = "guide.pool_size"
+    # the phase before the tree: the guide's pool, or online (no guide) the warm-up's random walk
+    what = "explorer.warmup_steps" if data["run"].get("mode") == "online" else "guide.pool_size"
+    section, key = what.split(".")
+    default = getattr(ExplorerConfig() if section == "explorer" else GuideConfig(), key)
+    try:
+        pool = int((data.get(section) or {}).get(key, default)) if isinstance(data.get(section), dict) else default
+    except (TypeError, ValueError):
+        return {}  # the model's own validation names the bad value
     if steps - pool < 1:
         raise ConfigError(f"run.env_steps={steps}: must exceed {what}={pool} (the tree needs steps of its own)")
     updates = int((data.get("learner") or {}).get("updates")) if given("learner", "updates") else \
