@@ -70,11 +70,12 @@ class Recorder:
         self.run_dir = Path(run_dir)
         self.on_row = on_row
         self.csv_path = self.run_dir / "evaluations.csv"
-        new = not self.csv_path.exists()
+        new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
         self._fh = open(self.csv_path, "a", newline="")
         self._writer = csv.DictWriter(self._fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         if new:
             self._writer.writeheader()
+            self._fh.flush()
         self.rows: list[dict] = []
 
     def log(self, row: dict) -> None:

@@ -131,7 +131,9 @@ def test_online_graph_targets_resume_to_the_uninterrupted_run(tmp_path, capsys):
     assert arm["env_steps"] == 700 and arm["graph"]["graph/covered"] == 700  # the last build saw everything
     assert 2 <= arm["graph"]["graph/builds"] <= 20  # rebuilt as the buffer grew by a quarter, not every merge
     clock = arm["clock"]  # where the driver's time went (inline, waiting for a batch is growing it)
-    assert min(clock.values()) > 0 and sum(clock.values()) <= arm["wall_s"]
+    assert set(clock) == {"explorer/wait_s", "explorer/publish_s", "learner/update_s", "eval/wall_s", "graph/build_s"}
+    assert min(clock.values()) >= 0 and clock["learner/update_s"] > 0  # publishing inline can round to 0.0 s
+    assert sum(clock.values()) <= arm["wall_s"]
     phases = [r["phase"] for r in summary_rows(full)]
     assert phases.count("forest") == phases.count("online") - 1  # the forest scored at every evaluation with a graph
     with pytest.raises(Interrupt):

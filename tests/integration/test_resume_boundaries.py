@@ -10,6 +10,7 @@ buffers and the policy files must match the reference, wall times apart.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import signal
@@ -120,10 +121,11 @@ def _passed(out: Path, boundary: str) -> bool:
     if nxt is None:
         return (out / "summary.json").exists()
     try:
-        with open(out / "evaluations.csv", newline="") as fh:
-            return any((r["arm"], r["phase"]) == nxt for r in csv.DictReader(fh))
+        text = (out / "evaluations.csv").read_text()
     except FileNotFoundError:
         return False
+    # One read, then parse: a DictReader over the live file can take its header from a row flushed mid-read.
+    return any((r.get("arm"), r.get("phase")) == nxt for r in csv.DictReader(io.StringIO(text)))
 
 
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT", "SIGTERM"])
