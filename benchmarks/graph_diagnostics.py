@@ -3,9 +3,10 @@
     python benchmarks/graph_diagnostics.py examples/rooms.yaml [--set tree.n_samples=4000 ...] [--exact-bfs]
 
 Grows the rrt arm's forest as the paper protocol does (benchmarks/tree_diagnostics.py), merges it into a
-graph (rrt_ray/learner/graph_values.py, at eval.forest_resolution: the forest policy's cells), runs value
+graph (rrt_ray/learner/graph_values.py, at learner.graph_resolution: exact vertices by default), runs value
 iteration with pessimistic fill, and scores the greedy policy of those values with the one evaluator (test
-seeds, standard rewards), with no network: an observation whose vertex the forest lacks takes action 0. With --exact-bfs (discrete,
+seeds, standard rewards), with no network: an observation that borrows no vertex within eval.forest_radius takes
+action 0. The episode memory (eval.forest_memory) is on unless --no-memory. With --exact-bfs (discrete,
 deterministic envs with few states) it also enumerates the env's true reachable graph from the forest's roots
 and the test starts, and compares the forest's values with the true optimal values on the forest's vertices.
 """
@@ -22,7 +23,7 @@ from rrt_ray.arms.context import Context
 from rrt_ray.config import load_config
 from rrt_ray.envs import make_env
 from rrt_ray.learner.forest_policy import ForestQ
-from rrt_ray.learner.graph_values import ForestGraph
+from rrt_ray.learner.graph_values import ForestGraph, pool_resolution
 
 from tree_diagnostics import grow_forest  # noqa: E402  (run from benchmarks/ or with it on sys.path)
 
@@ -69,7 +70,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--resolution", type=float, default=None, help="merge cell; default: eval.forest_resolution")
+    ap.add_argument("--resolution", type=float, default=None, help="merge cell; default: learner.graph_resolution")
+    ap.add_argument("--radius", type=float, default=None, help="nearest-vertex radius; default: eval.forest_radius")
+    ap.add_argument("--no-memory", action="store_true", help="the stateless forest policy (no episode memory)")
     ap.add_argument("--exact-bfs", action="store_true")
     args = ap.parse_args()
     cfg = load_config(args.config, args.overrides)
@@ -78,14 +81,17 @@ def main() -> None:
     gamma = cfg.learner.gamma
     t0 = time.perf_counter()
     graph = ForestGraph(data, ctx.n_actions, gamma,
-                        resolution=cfg.eval.forest_resolution if args.resolution is None else args.resolution)
+                        resolution=cfg.learner.graph_resolution if args.resolution is None else args.resolution)
     low = lower_bound(ctx, data, gamma)
     backup = graph.backup(fill=low)
     vi_s = time.perf_counter() - t0
-    policy = ForestQ(graph, backup.q, network=None, floor=low)
+    radius = args.radius if args.radius is not None else cfg.eval.forest_radius
+    radius = (graph.resolution or pool_resolution(data, None)) if radius is None else radius
+    policy = ForestQ(graph, backup.q, network=None, floor=low, radius=radius,
+                     memory=cfg.eval.forest_memory and not args.no_memory)
     scores = ctx.evaluator.score(policy)
     out = {"config": args.config, "set": args.overrides, "transitions": len(data), "vertices": graph.n_vertices,
-           "resolution": graph.resolution, "sweeps": backup.sweeps, "converged": backup.converged,
+           "resolution": graph.resolution, "radius": radius, "memory": policy.gamma is not None, "sweeps": backup.sweeps, "converged": backup.converged,
            "graph_s": round(vi_s, 3), "grow_s": round(grow_s, 2),
            "terminated_transitions": int(data.terminated.sum()),
            "forest_policy/return_mean": round(scores["eval/return_mean"], 2),

@@ -252,10 +252,13 @@ class EvalConfig(_Section):
     forest_policy: bool = False
     """rrt arm with graph targets: at every evaluation also score the forest policy (the graph's Q at the
     observation's vertex, the network's elsewhere) as phase `forest`; the selected snapshot may be either"""
-    forest_resolution: Optional[float] = Field(default=None, ge=0)
-    """the forest policy's merge cell (as learner.graph_resolution); None = half the median step length, or 0
-    for grid-valued observations: a continuous start lands on no exact vertex, so the policy looks states up
-    by cell (SparsePointMaze: success 0.86 with None, 0 with exact merging)"""
+    forest_radius: Optional[float] = Field(default=None, ge=0)
+    """how far (normalised L-inf) the forest policy looks for the nearest vertex of an observation that is not
+    one; None = half the median step length (learner.graph_resolution's rule; 0 for grid-valued observations)"""
+    forest_memory: bool = True
+    """the forest policy also learns from each episode's own steps (LRTA*): a borrowed vertex's action that
+    does nothing from here is not repeated (SparsePointMaze seeds 0 / 1, forest policy alone: success
+    1.00 / 1.00 with it, 0.74 / 0.48 without)"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 

@@ -23,6 +23,7 @@ from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
+from rrt_ray.learner.graph_values import pool_resolution
 from rrt_ray.learner.network import NumpyQ
 
 
@@ -118,10 +119,13 @@ class Context:
                         metrics: dict | None = None) -> dict:
         """The same snapshot acting through the forest where it holds the state (eval.forest_policy): a
         `forest` row, kept like any other for the snapshot selection."""
-        cells, q = graph.forest_values(self.cfg.eval.forest_resolution)
-        policy = ForestQ(cells, q, NumpyQ(learner.get_weights()[1], self.cfg.network.activation), floor=graph.low)
-        seen = {**(metrics or {}), "graph/forest_vertices": float(cells.n_vertices),
-                "graph/forest_resolution": cells.resolution}
+        vertices, q = graph.forest_values()
+        radius = self.cfg.eval.forest_radius
+        radius = (vertices.resolution or pool_resolution(graph.data, None)) if radius is None else radius
+        policy = ForestQ(vertices, q, NumpyQ(learner.get_weights()[1], self.cfg.network.activation),
+                         radius=radius, floor=graph.low, memory=self.cfg.eval.forest_memory)
+        seen = {**(metrics or {}), "graph/forest_vertices": float(vertices.n_vertices),
+                "graph/forest_radius": radius}
         return self.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy)
 
     def keep(self, row: dict, weights, forest=None) -> None:

@@ -5,6 +5,10 @@ merge cell where the forest holds it and it knows a path better than the lowest 
 nearest vertex that knows one, within `radius` in normalised L-inf units (a cell of unexpanded leaves knows
 nothing: its neighbour does); elsewhere the network's Q (it generalises where the forest is thin). Built from lower-bound values, so an untried action never outranks a path the forest holds.
 `arrays()` / `from_arrays()` carry it whole in a policy file (kind `forest`).
+
+With `memory`, each episode also learns from its own steps (`EpisodeMemory`, LRTA*): an observation that is not
+a vertex borrows its nearest vertex's Q, and where that vertex's best action does not do from here what it does
+there (a wall between them), a stateless policy would repeat it for the rest of the episode.
 """
 
 from __future__ import annotations
@@ -18,19 +22,20 @@ from rrt_ray.learner.graph_values import ForestGraph
 
 class ForestQ:
     def __init__(self, graph: ForestGraph, q_table: np.ndarray, network: Callable[[np.ndarray], np.ndarray] | None,
-                 radius: float | None = None, floor: float | None = None):
+                 radius: float | None = None, floor: float | None = None, memory: bool = False):
         """floor: the lower bound the values were filled with; a vertex whose every action sits at it knows
-        no path anywhere better, and there the network acts instead."""
+        no path anywhere better, and there the network acts instead. memory: act through an EpisodeMemory."""
         self._setup(low=graph.low, span=graph.span, resolution=graph.resolution, vertex_obs=graph.vertex_obs,
                     keys=_vertex_keys(graph), q_table=q_table, network=network,
                     radius=(graph.resolution if graph.resolution > 0 else 0.0) if radius is None else float(radius),
-                    floor=floor)
+                    floor=floor, gamma=graph.gamma if memory else None)
 
-    def _setup(self, *, low, span, resolution, vertex_obs, keys, q_table, network, radius, floor):
+    def _setup(self, *, low, span, resolution, vertex_obs, keys, q_table, network, radius, floor, gamma):
         self.low, self.span, self.resolution = np.asarray(low, np.float64), np.asarray(span, np.float64), float(resolution)
         self.vertex_obs, self.vertex_keys = np.asarray(vertex_obs, np.float32), np.asarray(keys)
         self.q_table, self.network, self.radius = np.asarray(q_table, np.float32), network, float(radius)
         self.floor = None if floor is None else float(floor)
+        self.gamma = None if gamma is None else float(gamma)  # set: episodes act through an EpisodeMemory
         self._lookup = {k.tobytes(): i for i, k in enumerate(self.vertex_keys)}
         best = self.q_table.max(axis=1) if len(self.q_table) else np.zeros(0, np.float32)
         self.knows = (best > self.floor + 1e-6 * max(1.0, abs(self.floor))) if (
@@ -71,22 +76,66 @@ class ForestQ:
         self.queries += len(obs)
         return out
 
+    def episodes(self, n: int) -> "EpisodeMemory | None":
+        """What the evaluator acts through for n episodes in lockstep (None: this policy alone, stateless)."""
+        return EpisodeMemory(self, n, self.gamma) if self.gamma is not None else None
+
     # -- a policy file's arrays ------------------------------------------------------------------
     def arrays(self) -> dict[str, np.ndarray]:
         return {"forest.low": self.low, "forest.span": self.span, "forest.vertex_obs": self.vertex_obs,
                 "forest.vertex_keys": self.vertex_keys, "forest.q_table": self.q_table,
                 "forest.scalars": np.array([self.resolution, self.radius,
-                                            np.nan if self.floor is None else self.floor], np.float64)}
+                                            np.nan if self.floor is None else self.floor,
+                                            np.nan if self.gamma is None else self.gamma], np.float64)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], network) -> "ForestQ":
         self = cls.__new__(cls)
-        resolution, radius, floor = (float(x) for x in arrays["forest.scalars"])
+        scalars = [float(x) for x in arrays["forest.scalars"]]
+        resolution, radius, floor, gamma = scalars + [np.nan] * (4 - len(scalars))  # older files: no memory
         self._setup(low=arrays["forest.low"], span=arrays["forest.span"], resolution=resolution,
                     vertex_obs=arrays["forest.vertex_obs"], keys=arrays["forest.vertex_keys"],
                     q_table=arrays["forest.q_table"], network=network, radius=radius,
-                    floor=None if np.isnan(floor) else floor)
+                    floor=None if np.isnan(floor) else floor, gamma=None if np.isnan(gamma) else gamma)
         return self
+
+
+class EpisodeMemory:
+    """LRTA* (Korf, 1990) over each episode's own steps, with the forest's Q as its heuristic.
+
+    Per episode: the steps it took, (observation, action) -> (reward, next observation, terminated), exact in a
+    deterministic env, and a value h per observation it has been at. An action it has taken from here is worth
+    its reward plus gamma * h of where it led, any other what the forest says; h(here) becomes the best of those.
+    So an action that did nothing (walked into a wall the nearest vertex does not have) loses value on every
+    repeat until another action is worth more, and a region that leads nowhere is left. In an env whose states
+    never repeat (the continuous paper envs) it acts exactly as the forest policy alone."""
+
+    def __init__(self, policy: ForestQ, n: int, gamma: float):
+        self.policy, self.gamma = policy, gamma
+        self.h: list[dict[bytes, float]] = [{} for _ in range(n)]
+        self.steps: list[dict[tuple[bytes, int], tuple[float, bytes, bool]]] = [{} for _ in range(n)]
+        self._last: dict[int, bytes] = {}
+
+    def __call__(self, rows: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Q of each row's episode at its observation."""
+        q = np.asarray(self.policy(obs), np.float64)
+        for j, (row, o) in enumerate(zip(rows.tolist(), np.asarray(obs, np.float64))):
+            here, h, steps = o.tobytes(), self.h[row], self.steps[row]
+            for a in range(q.shape[1]):
+                known = steps.get((here, a))
+                if known is not None and (known[2] or known[1] in h):
+                    reward, there, terminated = known
+                    q[j, a] = reward + (0.0 if terminated else self.gamma * h[there])
+            h[here] = float(q[j].max())
+            self._last[row] = here
+        return q
+
+    def observe(self, rows: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
+                terminated: np.ndarray) -> None:
+        """The step each row's episode just took from the observation it was last asked about."""
+        for row, a, r, o, t in zip(rows.tolist(), actions.tolist(), rewards.tolist(),
+                                   np.asarray(next_obs, np.float64), terminated.tolist()):
+            self.steps[row][(self._last[row], int(a))] = (float(r), o.tobytes(), bool(t))
 
 
 def _vertex_keys(graph: ForestGraph) -> np.ndarray:

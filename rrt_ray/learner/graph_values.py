@@ -164,7 +164,6 @@ class GraphTargets:
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)
         self._pessimistic: Backup | None = None
-        self._forest: tuple[ForestGraph, np.ndarray] | None = None
 
     def fill(self) -> np.ndarray | float:
         return self.learner.target_q(self.graph.vertex_obs) if self.refresh_every else self.low
@@ -192,16 +191,10 @@ class GraphTargets:
             self._pessimistic = self.graph.backup(self.low)
         return self._pessimistic
 
-    def forest_values(self, resolution: float | None) -> tuple[ForestGraph, np.ndarray]:
-        """The graph the forest policy acts on and its lower-bound Q: this one where the cells agree, else the
-        pool merged again at `resolution` (once: lower-bound values never change)."""
-        if self._forest is None:
-            if pool_resolution(self.data, resolution) == self.graph.resolution:
-                self._forest = (self.graph, self.pessimistic().q)
-            else:
-                graph = ForestGraph(self.data, self.graph.n_actions, self.graph.gamma, resolution=resolution)
-                self._forest = (graph, graph.backup(self.low).q)
-        return self._forest
+    def forest_values(self) -> tuple[ForestGraph, np.ndarray]:
+        """The graph the forest policy acts on (this one: exact vertices unless learner.graph_resolution merges
+        cells) and its lower-bound Q."""
+        return self.graph, self.pessimistic().q
 
     def expert_batch(self, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         pick = self.expert[rng.integers(len(self.expert), size=min(size, len(self.expert)))] if len(

@@ -140,31 +140,64 @@ def test_the_forest_policy_leaves_vertices_that_know_no_path_above_the_floor_to_
     assert policy(np.array([[0.0], [5.0]], np.float32)).argmax(axis=1).tolist() == [0, 1]
 
 
-def test_the_forest_policy_gets_its_own_cells_while_the_targets_merge_only_coinciding_states():
-    """learner.graph_resolution 0 (exact targets) beside eval.forest_resolution (the policy's lookup cells): two
-    graphs of one pool, each with lower-bound values; one graph when the cells agree."""
+def test_the_forest_policy_acts_on_the_targets_graph_and_borrows_the_nearest_vertex_within_its_radius():
     from types import SimpleNamespace
 
     from rrt_ray.config import LearnerConfig
+    from rrt_ray.learner.forest_policy import ForestQ
     from rrt_ray.learner.graph_values import GraphTargets
 
-    # 0.01 -> 0.02 -> goal; 0.31 -> 0.32 (a dead end). Cells of 0.1 of the pool's range [0.01, 0.91] merge each pair
+    # 0.01 -a0-> 0.02 -a0-> goal; 0.31 -a1-> 0.32 (a dead end); the pool spans [0.01, 0.91]
     rows = [(0.01, 0, -1, 0.02, 0, 0), (0.02, 0, 0, 0.91, 1, 0), (0.31, 1, -1, 0.32, 0, 0)]
+    low = -1 / (1 - G)
     learner = SimpleNamespace(cfg=LearnerConfig(gamma=G, graph_resolution=0.0, tree_leaf="lower_bound"), n_actions=2)
-    targets = GraphTargets(edges(rows), learner, low=-1 / (1 - G), max_path=0)
-    assert targets.graph.resolution == 0.0 and targets.graph.n_vertices == 5
-    same, q_same = targets.forest_values(0.0)
-    assert same is targets.graph
-    np.testing.assert_array_equal(q_same, targets.pessimistic().q)
+    targets = GraphTargets(edges(rows), learner, low=low, max_path=0)
+    graph, q = targets.forest_values()
+    assert graph is targets.graph and graph.n_vertices == 5  # exact vertices: one graph for targets and policy
+    np.testing.assert_array_equal(q, targets.pessimistic().q)
+    net = lambda obs: np.tile([[0.0, 1.0]], (len(obs), 1))
+    policy = ForestQ(graph, q, net, radius=0.02, floor=low)
+    # 0.025 is no vertex: 0.02 lies 0.0056 away in normalised units (inside 0.02) and knows the goal by action 0;
+    # 0.6 has no vertex near: the network's action 1
+    out = policy(np.array([[0.025], [0.6]], np.float32))
+    assert out.argmax(axis=1).tolist() == [0, 1]
+    np.testing.assert_allclose(out[0], q[graph.vertex_of(np.array([[0.02]], np.float32))[0]])
+    assert ForestQ(graph, q, net, radius=0.0, floor=low)(np.array([[0.025]], np.float32)).argmax() == 1  # exact only
 
-    fresh = GraphTargets(edges(rows), learner, low=-1 / (1 - G), max_path=0)
-    cells, q = fresh.forest_values(0.1)
-    assert cells is not fresh.graph and cells.resolution == 0.1 and cells.n_vertices == 3
-    assert fresh.forest_values(0.1)[0] is cells  # built once
-    u = cells.vertex_of(np.array([[0.015]], np.float32))[0]
-    # the cell averages its two action-0 edges (a self-loop at -1 and the goal at 0): Q = (-1 + G Q + 0) / 2
-    assert q[u, 0] == pytest.approx(-0.5 / (1 - G / 2), abs=1e-4) and q[u, 1] == pytest.approx(-1 / (1 - G))  # lower-bound fill
-    assert fresh.graph.resolution == 0.0  # the targets' graph is untouched
+
+class _OffLattice:
+    """A start at 0.1 that borrows vertex 0.0's values, where action 1 reaches the goal. From 0.1 action 1 does
+    nothing (a wall the vertex does not have); action 0 steps onto the vertex. -1 per step, 20 steps."""
+
+    n_actions, max_episode_steps = 2, 20
+
+    def reset(self, seed):
+        return np.array([0.1]), np.array([0.1], np.float32)
+
+    def step_from(self, state, elapsed, action):
+        from rrt_ray.envs.protocol import StepResult
+
+        x = float(state[0])
+        nxt = x if (x == 0.1 and action == 1) else (0.0 if action == 0 else 1.0)
+        return StepResult(np.array([nxt]), np.array([nxt], np.float32), -1.0, nxt == 1.0, elapsed + 1 >= 20)
+
+
+def test_an_episode_memory_leaves_a_borrowed_action_that_does_nothing_and_a_stateless_policy_repeats_it():
+    from rrt_ray.evaluation.evaluate import greedy_episodes
+    from rrt_ray.learner.forest_policy import ForestQ
+
+    g = ForestGraph(edges([(0.0, 1, -1, 1.0, 1, 0), (0.0, 0, -1, 0.0, 0, 0)]), n_actions=2, gamma=G, resolution=0)
+    q_table = np.zeros((g.n_vertices, 2), np.float32)
+    q_table[g.vertex_of(np.array([[0.0]], np.float32))[0]] = [-3.0, -1.0]  # the vertex: action 1 is best
+    stateless = ForestQ(g, q_table, network=None, radius=0.5)
+    returns, _, ended = greedy_episodes(_OffLattice(), stateless, [0])
+    assert returns.tolist() == [-20.0] and not ended[0]  # action 1 from 0.1 until the time limit
+    remembering = ForestQ(g, q_table, network=None, radius=0.5, memory=True)
+    # LRTA*: h(0.1) = -1, then -1 + 0.9 h: -1.9, -2.71, -3.439 < -3, so the 4th step takes action 0, the 5th the goal
+    returns, steps, ended = greedy_episodes(_OffLattice(), remembering, [0, 1])
+    assert returns.tolist() == [-5.0, -5.0] and ended.all() and steps == 10  # each episode has its own memory
+    again = ForestQ.from_arrays(remembering.arrays(), network=None)
+    assert greedy_episodes(_OffLattice(), again, [0])[0].tolist() == [-5.0]  # the policy file keeps the memory
 
 
 def test_no_goal_paths_where_termination_is_failure():
