@@ -258,7 +258,7 @@ class EvalConfig(_Section):
     forest_memory: bool = True
     """the forest policy also learns from each episode's own steps (LRTA*): a borrowed vertex's action that
     does nothing from here is not repeated (SparsePointMaze seeds 0 / 1, forest policy alone: success
-    1.00 / 1.00 with it, 0.74 / 0.48 without)"""
+    1.00 / 0.99 with it, 0.68 / 0.47 without)"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 

@@ -121,7 +121,7 @@ class EpisodeMemory:
         q = np.asarray(self.policy(obs), np.float64)
         for j, (row, o) in enumerate(zip(rows.tolist(), np.asarray(obs, np.float64))):
             here, h, steps = o.tobytes(), self.h[row], self.steps[row]
-            for a in range(q.shape[1]):
+            for a in range(q.shape[1]) if here in h else ():  # only a state it has been at has steps from it
                 known = steps.get((here, a))
                 if known is not None and (known[2] or known[1] in h):
                     reward, there, terminated = known
