@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 # two workers (pytest-xdist), one file each at a time: a file's module fixtures (one shared run, one Ray) stay whole
 test: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow" -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -m "not slow" -q -n 2 --dist loadfile --no-loadscope-reorder
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q

@@ -32,3 +32,14 @@ def cli_main(*argv) -> int:
         return exit_.code
     finally:
         signal.signal(signal.SIGTERM, sigterm)
+
+
+# The longest files first (the last `--durations` run, docs/testing.md). `make test`'s two workers take whole files
+# in collection order (`--no-loadscope-reorder`; xdist would otherwise send the files with the most tests first), so
+# a long file collected last would run alone at the end while the other worker idles.
+LONGEST_FILES = ("test_sweep_faults.py", "test_plugin_env.py", "test_job_submit.py", "test_sweep.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FILES)))  # stable: order within a file kept
