@@ -396,8 +396,22 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> Config:
+RETIRED = {("eval", "forest_resolution"): None}
+"""Fields a later version removed, each at the value that left it alone: a config.yaml saved before then (a run
+folder, a checkpoint) still loads, and resumes, where it holds that value; any other value is refused by name."""
+
+
+def drop_retired(data: dict[str, Any]) -> dict[str, Any]:
+    """data without the retired fields that hold their do-nothing value (a copy; the others are left to be refused)."""
     data = copy.deepcopy(data or {})
+    for (section, name), inert in RETIRED.items():
+        if isinstance(data.get(section), dict) and name in data[section] and data[section][name] == inert:
+            del data[section][name]
+    return data
+
+
+def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> Config:
+    data = drop_retired(data)
     for key, value in (overrides or {}).items():
         _set_dotted(data, key, value)
     for key, value in budget_sizes(data).items():  # written out: the saved config says what ran

@@ -292,7 +292,7 @@ def load_resume(cfg, resume: Path) -> Resumed:
                     raise CorruptCheckpoint(str(err).replace("policy ", "", 1)) from None
     except CorruptCheckpoint as err:
         raise CorruptCheckpoint(f"--resume {str(resume)!r}: checkpoint file {err}; the folder is left as it was") from None
-    diff = [k for k in _diff(saved, cfg.to_dict()) if tuple(k.split(".")) not in _IGNORED]
+    diff = [k for k in _diff(saved_as_now(saved), cfg.to_dict()) if tuple(k.split(".")) not in _IGNORED]
     if diff:
         raise ConfigError(f"--resume {str(resume)!r}: the config differs from the interrupted run's in "
                           f"{', '.join(diff)} (resume with the same config)")
@@ -356,6 +356,18 @@ def _replace_dir(src: Path, dst: Path) -> None:
         dst.rename(replaced)
     incoming.rename(dst)
     shutil.rmtree(replaced, ignore_errors=True)
+
+
+def saved_as_now(saved: dict) -> dict:
+    """A checkpoint's config as this version reads it: fields added since it was made at their defaults (which keep
+    the old behaviour), and retired ones dropped where they hold the value that left them alone (config.RETIRED)."""
+    from rrt_ray.config import Config, drop_retired
+
+    def fill(have: dict, default: dict) -> dict:
+        return {**default, **{k: fill(v, default[k]) if isinstance(v, dict) and isinstance(default.get(k), dict)
+                              else v for k, v in have.items()}}
+
+    return fill(drop_retired(saved), Config().to_dict())
 
 
 def _diff(a, b, prefix: str = "") -> list[str]:

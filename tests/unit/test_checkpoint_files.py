@@ -163,3 +163,25 @@ def test_a_failed_write_leaves_no_tmp_file(tmp_path, monkeypatch):
         checkpoint.save_tree(tmp_path / "rrt.npz", {"n": 2})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arms.json", "rrt.npz"]
     assert (tmp_path / "arms.json").read_text() == "old"
+
+
+def test_a_checkpoint_from_before_a_field_was_added_or_retired_still_resumes(tmp_path):
+    """Upgrading mid-sweep: a trial checkpointed by an older version resumes where the config is the same in effect
+    (a field added since, read at its default; a retired field at the value that left it alone), and is refused
+    by name where it is not."""
+    import yaml
+
+    cfg = Config()
+    ck = checkpoint.RunCheckpoint(tmp_path)
+    ck.clear(cfg)
+    older = cfg.to_dict()
+    del older["tree"]["uniform_share"]  # added later, its default drawing nothing
+    older["eval"]["forest_resolution"] = None  # retired later; None left the old forest policy at its own rule
+    checkpoint.write_sealed_yaml(ck.dir / "config.yaml", yaml.safe_dump(older, sort_keys=False))
+    assert checkpoint.load_resume(cfg, tmp_path).config == older
+    for path, value in ((("eval", "forest_resolution"), 0.1), (("tree", "uniform_share"), 0.5)):
+        changed = yaml.safe_load(yaml.safe_dump(older))
+        changed[path[0]][path[1]] = value
+        checkpoint.write_sealed_yaml(ck.dir / "config.yaml", yaml.safe_dump(changed, sort_keys=False))
+        with pytest.raises(checkpoint.ConfigError, match=rf"differs from the interrupted run's in {'.'.join(path)} "):
+            checkpoint.load_resume(cfg, tmp_path)

@@ -98,3 +98,21 @@ def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale()
     assert build_config(online).tree.n_samples == 19500  # online: after the warm-up's random walk, no guide pool
     with pytest.raises(ConfigError, match=r"run.env_steps=100: must exceed explorer.warmup_steps=500"):
         build_config({**online, "run": {"env_steps": 100, "mode": "online"}})
+
+
+def test_a_retired_field_loads_at_the_value_that_left_it_alone_and_is_refused_at_any_other(tmp_path):
+    """A config.yaml saved before eval.forest_resolution was retired (a run folder to resume) still loads where it
+    holds null; 0.1 changed what the old version did, so it is refused by name."""
+    import yaml
+
+    from rrt_ray.config import Config
+
+    saved = Config().to_dict()
+    saved["eval"]["forest_resolution"] = None
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(saved))
+    assert load_config(path) == Config()
+    saved["eval"]["forest_resolution"] = 0.1
+    path.write_text(yaml.safe_dump(saved))
+    with pytest.raises(ConfigError, match=r"^eval\.forest_resolution: unknown key"):
+        load_config(path)
