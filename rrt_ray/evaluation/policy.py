@@ -19,7 +19,7 @@ import hashlib
 import json
 import os
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -73,6 +73,8 @@ class Policy:
     arrays: dict[str, np.ndarray]
     q: QFn
     path: Path | None = None
+    _memory: object = field(default=None, init=False, repr=False)  # the episode in progress (reset / observe)
+    _last: int | None = field(default=None, init=False, repr=False)
 
     @property
     def arm(self) -> str | None:
@@ -85,9 +87,26 @@ class Policy:
     def q_values(self, obs) -> np.ndarray:
         return self.q(np.atleast_2d(np.asarray(obs, np.float32)))
 
+    def reset(self) -> None:
+        """Start an episode. A forest policy with an episode memory (`eval.forest_memory`) learns from the steps
+        `observe` reports until the next reset, as the evaluator scored it; any other policy ignores both."""
+        from rrt_ray.learner.forest_policy import ForestQ
+
+        self._memory = self.q.episodes(1) if isinstance(self.q, ForestQ) else None
+        self._last = None
+
+    def observe(self, reward: float, next_obs, terminated: bool) -> None:
+        """The step the last single-observation action led to (reward, next observation, terminated)."""
+        if self._memory is not None and self._last is not None:
+            self._memory.observe(np.zeros(1, np.int64), np.array([self._last]), np.array([float(reward)]),
+                                 np.asarray(next_obs, np.float32)[None], np.array([bool(terminated)]))
+
     def __call__(self, obs):
         """One observation (obs_dim,) -> int; a batch (n, obs_dim) -> int64 array of n actions."""
         obs = np.asarray(obs, np.float32)
+        if self._memory is not None and obs.ndim == 1:  # an episode in progress (reset / observe)
+            self._last = int(self._memory(np.zeros(1, np.int64), obs[None]).argmax(axis=1)[0])
+            return self._last
         actions = self.q(np.atleast_2d(obs)).argmax(axis=1)
         return int(actions[0]) if obs.ndim == 1 else actions.astype(np.int64)
 

@@ -51,7 +51,15 @@ def _render_env(env_id: str):
     # pygame.init() (the classic envs' renderer) opens a sound card and a display: rgb_array needs neither
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    gym_id = make_env(EnvConfig(id=env_id)).id  # a plug-in's `module:EnvId`: its module is imported first
+    adapter = make_env(EnvConfig(id=env_id))  # a plug-in's `module:EnvId`: its module is imported first
+    gym_id = adapter.id
+    plain = gym.make(gym_id)
+    space = plain.observation_space
+    plain.close()
+    if not (isinstance(space, gym.spaces.Box) and space.shape == (adapter.obs_dim,)):
+        # the policy acts on the adapter's observation (MiniGrid: the state, fully observed), not on this env's
+        raise ConfigError(f"--render: env.id={env_id!r}: Gymnasium's env observes a {type(space).__name__}, the "
+                          f"policy the adapter's {adapter.obs_dim} values; rendering it is not supported")
     modes = _modes(gym_id)
     if "rgb_array" not in modes:
         raise ConfigError(f"--render: env.id={env_id!r} has no rgb_array render mode (render_modes: "
@@ -74,8 +82,10 @@ def _episode(env, policy, seed: int, keep_frames: bool) -> tuple[list[np.ndarray
     obs, _ = env.reset(seed=int(seed))
     frames = [env.render()] if keep_frames else []
     total, steps, done = 0.0, 0, False
+    policy.reset()  # a forest policy's episode memory, as the evaluator scored it
     while not done:
         obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        policy.observe(reward, obs, terminated)
         total += float(reward)
         steps += 1
         done = terminated or truncated

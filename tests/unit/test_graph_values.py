@@ -244,3 +244,33 @@ def test_growing_targets_rebuild_by_a_quarter_and_leave_the_newest_transitions_t
     assert growing.builds == 2 and growing.stats()["graph/covered"] == 10
     full = growing.at(np.arange(10), update=0)
     np.testing.assert_allclose(full[::-1][:3], [-1, -1 - G, -1 - G - G * G], rtol=1e-5)  # back from the goal
+
+
+def test_a_loaded_forest_policy_carries_its_episode_memory_through_reset_and_observe():
+    """`load_policy`'s object in a user's own loop acts as the evaluator scored it: reset, then observe each step."""
+    from rrt_ray.evaluation.policy import Policy
+    from rrt_ray.learner.forest_policy import ForestQ
+
+    g = ForestGraph(edges([(0.0, 1, -1, 1.0, 1, 0), (0.0, 0, -1, 0.0, 0, 0)]), n_actions=2, gamma=G, resolution=0)
+    q_table = np.zeros((g.n_vertices, 2), np.float32)
+    q_table[g.vertex_of(np.array([[0.0]], np.float32))[0]] = [-3.0, -1.0]
+    policy = Policy(header={}, arrays={}, q=ForestQ(g, q_table, network=None, radius=0.5, memory=True))
+    env = _OffLattice()
+
+    def episode(policy, remember: bool) -> float:
+        state, obs = env.reset(0)
+        total = 0.0
+        if remember:
+            policy.reset()
+        for t in range(env.max_episode_steps):
+            step = env.step_from(state, t, policy(obs))
+            if remember:
+                policy.observe(step.reward, step.obs, step.terminated)
+            state, obs, total = step.state, step.obs, total + step.reward
+            if step.terminated or step.truncated:
+                break
+        return total
+
+    assert episode(policy, remember=True) == -5.0  # as greedy_episodes scored it
+    # never reset: the policy alone, stateless
+    assert episode(Policy(header={}, arrays={}, q=policy.q), remember=False) == -20.0

@@ -189,3 +189,13 @@ def test_lockstep_forest_equals_one_at_a_time(mg, env_id):
     from tests.unit.test_sparse_envs import lockstep_equals_one_at_a_time
 
     lockstep_equals_one_at_a_time(env_id)
+
+
+def test_render_refuses_an_env_whose_policy_sees_the_adapters_observation(tmp_path):
+    """Gymnasium's MiniGrid observes a partial dict view; the policy acts on the full state: one clear line, not a
+    TypeError mid-episode."""
+    from rrt_ray.config import ConfigError
+    from rrt_ray.evaluation.render import check_render
+
+    with pytest.raises(ConfigError, match=r"Gymnasium's env observes a Dict, the policy the adapter's \d+ values"):
+        check_render("MiniGrid-DoorKey-5x5-v0", tmp_path / "x.png")
