@@ -23,7 +23,6 @@ from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
-from rrt_ray.learner.graph_values import pool_resolution
 from rrt_ray.learner.network import NumpyQ
 
 
@@ -120,8 +119,7 @@ class Context:
         """The same snapshot acting through the forest where it holds the state (eval.forest_policy): a
         `forest` row, kept like any other for the snapshot selection."""
         vertices, q = graph.forest_values()
-        radius = self.cfg.eval.forest_radius
-        radius = (vertices.resolution or pool_resolution(graph.data, None)) if radius is None else radius
+        radius = graph.lookup_radius() if self.cfg.eval.forest_radius is None else self.cfg.eval.forest_radius
         policy = ForestQ(vertices, q, NumpyQ(learner.get_weights()[1], self.cfg.network.activation),
                          radius=radius, floor=graph.low, memory=self.cfg.eval.forest_memory)
         seen = {**(metrics or {}), "graph/forest_vertices": float(vertices.n_vertices),

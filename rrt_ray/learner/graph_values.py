@@ -164,6 +164,7 @@ class GraphTargets:
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)
         self._pessimistic: Backup | None = None
+        self._radius: float | None = None
 
     def fill(self) -> np.ndarray | float:
         return self.learner.target_q(self.graph.vertex_obs) if self.refresh_every else self.low
@@ -190,6 +191,13 @@ class GraphTargets:
         if self._pessimistic is None:
             self._pessimistic = self.graph.backup(self.low)
         return self._pessimistic
+
+    def lookup_radius(self) -> float:
+        """How far a non-vertex observation borrows its nearest vertex by default: the merge cell, or for exact
+        vertices half the median step (`pool_resolution`'s rule); computed once, the pool being fixed."""
+        if self._radius is None:
+            self._radius = self.graph.resolution or pool_resolution(self.data, None)
+        return self._radius
 
     def forest_values(self) -> tuple[ForestGraph, np.ndarray]:
         """The graph the forest policy acts on (this one: exact vertices unless learner.graph_resolution merges
