@@ -15,7 +15,7 @@ import numpy as np
 from rrt_ray.config import EnvConfig
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.protocol import BatchStep, BatchedEnv
-from rrt_ray.learner.forest_policy import ForestQ
+from rrt_ray.learner.forest_policy import episode_memory
 from rrt_ray.learner.network import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
 
@@ -37,7 +37,7 @@ def greedy_episodes(env, q: NumpyQ, seeds: list[int]) -> tuple[np.ndarray, int, 
     terminated = np.zeros(n, bool)
     live = np.arange(n)
     steps = 0
-    memory = q.episodes(n) if isinstance(q, ForestQ) else None  # a policy that learns from its own episode
+    memory = episode_memory(q, n)  # a policy that learns from its own episode
     while len(live):
         actions = (q(obs[live]) if memory is None else memory(live, obs[live])).argmax(axis=1)
         res = step_rows(env, states[live], elapsed[live], actions)

@@ -90,9 +90,9 @@ class Policy:
     def reset(self) -> None:
         """Start an episode. A forest policy with an episode memory (`eval.forest_memory`) learns from the steps
         `observe` reports until the next reset, as the evaluator scored it; any other policy ignores both."""
-        from rrt_ray.learner.forest_policy import ForestQ
+        from rrt_ray.learner.forest_policy import episode_memory
 
-        self._memory = self.q.episodes(1) if isinstance(self.q, ForestQ) else None
+        self._memory = episode_memory(self.q, 1)
         self._last = None
 
     def observe(self, reward: float, next_obs, terminated: bool) -> None:

@@ -53,29 +53,17 @@ def _render_env(env_id: str):
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     adapter = make_env(EnvConfig(id=env_id))  # a plug-in's `module:EnvId`: its module is imported first
     gym_id = adapter.id
-    plain = gym.make(gym_id)
-    space = plain.observation_space
+    plain = gym.make(gym_id)  # one plain build: its observation space, and the render modes its class declares
+    space, modes = plain.observation_space, list(plain.metadata.get("render_modes", []))
     plain.close()
     if not (isinstance(space, gym.spaces.Box) and space.shape == (adapter.obs_dim,)):
         # the policy acts on the adapter's observation (MiniGrid: the state, fully observed), not on this env's
         raise ConfigError(f"--render: env.id={env_id!r}: Gymnasium's env observes a {type(space).__name__}, the "
                           f"policy the adapter's {adapter.obs_dim} values; rendering it is not supported")
-    modes = _modes(gym_id)
     if "rgb_array" not in modes:
         raise ConfigError(f"--render: env.id={env_id!r} has no rgb_array render mode (render_modes: "
                           f"{', '.join(modes) or 'none'}); nothing to draw")
     return gym.make(gym_id, render_mode="rgb_array")
-
-
-def _modes(gym_id: str) -> list[str]:
-    import gymnasium as gym
-
-    spec = gym.spec(gym_id)
-    env = gym.make(spec)  # metadata lives on the class; a plain build is cheap for the classic envs
-    try:
-        return list(env.metadata.get("render_modes", []))
-    finally:
-        env.close()
 
 
 def _episode(env, policy, seed: int, keep_frames: bool) -> tuple[list[np.ndarray], float, int]:

@@ -100,6 +100,11 @@ class ForestQ:
         return self
 
 
+def episode_memory(q, n: int) -> "EpisodeMemory | None":
+    """What n episodes in lockstep act through: a forest policy's memory, or None (q alone, stateless)."""
+    return q.episodes(n) if isinstance(q, ForestQ) else None
+
+
 class EpisodeMemory:
     """LRTA* (Korf, 1990) over each episode's own steps, with the forest's Q as its heuristic.
 
