@@ -298,7 +298,7 @@ def test_tiny_sweep_via_job_submit_matches_direct_sweep(head, tmp_path, ray_loca
 # both import the module, found through the job's PYTHONPATH (relative to the uploaded working_dir).
 ROOMS_TINY = ["tree.n_samples=100", "learner.updates=20", "learner.eval_every=10", "learner.batch_size=32",
               "eval.episodes=2", "eval.validation_episodes=2", "network.hidden=[32]", "explorer.grow_chunk=25",
-              "explorer.num_actors=1"]
+              "explorer.num_actors=1", "run.arms=[rrt]"]  # the arm whose actor imports the module
 
 
 @pytest.mark.ray

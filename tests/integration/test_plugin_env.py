@@ -1,5 +1,5 @@
 """A plug-in env by `module:EnvId` (examples/rooms_env.py) in every process a run uses: explorer
-actors (1 and 2), Tune trials (rrt beside rllib_dqn, whose env RLlib builds itself).
+actors (two), Tune trials (rrt beside rllib_dqn, whose env RLlib builds itself).
 
 Each run is `rrt-ray` as a user runs it: a subprocess with examples/ on PYTHONPATH, its own local Ray
 (its own RAY_TMPDIR), ended by process group. The job-submit case is in test_job_submit.py.
@@ -49,14 +49,16 @@ def rrt_ray(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-@pytest.mark.parametrize("actors", [1, 2])
-def test_rooms_by_module_id_on_explorer_actors(tmp_path, actors):
+def test_rooms_by_module_id_on_explorer_actors(tmp_path):
+    """Two actors, each a process that imports the module (one actor is the same path; the other arms grow no
+    forest, so only rrt runs)."""
     out = tmp_path / "run"
-    proc = rrt_ray("run", str(ROOMS), *sets({**TINY, "explorer.num_actors": actors}), "--out", str(out))
+    proc = rrt_ray("run", str(ROOMS), *sets({**TINY, "explorer.num_actors": 2, "run.arms": ["rrt"]}),
+                   "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "rooms_env:Rooms-v0"
-    assert set(summary["arms"]) == {"rrt", "fixed_buffer", "dqn"}
+    assert set(summary["arms"]) == {"rrt"}
     assert summary["arms"]["rrt"]["tree"]["tree/transitions"] == 100
     assert summary["explorer/restarts"] == 0
 
