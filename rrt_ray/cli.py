@@ -47,7 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override applied to every trial (repeatable)")
     s.add_argument("--out", help="Tune storage folder (default: the sweep's out_dir, results/sweeps)")
-    s.add_argument("--resume", action="store_true", help="continue an interrupted sweep of the same name")
+    resuming = s.add_mutually_exclusive_group()
+    resuming.add_argument("--resume", action="store_true", help="continue an interrupted sweep of the same name")
+    resuming.add_argument("--auto-resume", action="store_true",
+                       help="continue the sweep of the same name if there is one, else start it (one command for a "
+                            "first `ray job submit` and its resubmission)")
     s.add_argument("--no-report", action="store_true", help="skip writing the report after the sweep")
     ev = sub.add_parser("eval", help="score a run's saved policy again with its evaluator (and render an episode)")
     ev.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder (it holds policies/ and summary.json)")
@@ -214,7 +218,8 @@ def _sweep(args) -> int:
     again += ["--no-report"] if args.no_report else []
     resume = shlex.join([*again, "--resume"])
     args.continue_with = lambda: f"; continue with: {resume}"
-    experiment, grid, errors = sweep(args.sweep, overrides, resume=args.resume, out_dir=args.out)
+    experiment, grid, errors = sweep(args.sweep, overrides, resume="auto" if args.auto_resume else args.resume,
+                                     out_dir=args.out)
     left = unfinished(grid)
     if left:  # Tune caught the Ctrl-C itself, saved the experiment and returned
         print(f"rrt-ray: interrupted with {len(left)} trial(s) unfinished; continue with: {resume}", file=sys.stderr)

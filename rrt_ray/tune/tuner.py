@@ -72,15 +72,14 @@ def resources(num_actors: int, cpus_per_actor: float):
     return tune.PlacementGroupFactory([{"CPU": 1}] + [{"CPU": cpus_per_actor}] * num_actors)
 
 
-def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = False, out_dir: str | None = None):
+def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str = False, out_dir: str | None = None):
+    """resume: True continues the earlier sweep of this name (refused if there is none), "auto" continues it if
+    there is one and starts it otherwise, False starts it (refused if there is one: its trials would mix)."""
     spec, base, trials = load_sweep(path, overrides)
     name = spec.name or Path(path).stem
     storage = Path(out_dir or spec.out_dir).resolve()
     experiment = storage / name
-    if resume and not (experiment / "tuner.pkl").is_file():  # before Ray starts: nothing there to continue
-        what = "no such folder" if not experiment.is_dir() else "no tuner.pkl there (not a Tune experiment)"
-        raise ConfigError(f"sweep --resume: no earlier sweep {name!r} in {str(storage)!r} ({experiment}: {what}); "
-                          f"start it without --resume (or give the --out it ran with)")
+    resume = resumes(experiment, name, storage, resume)
     from rrt_ray.arms.budget import check_memory
 
     for trial in trials:  # each grid point's sizes, before Ray starts (a sampled search axis keeps the base's)
@@ -111,6 +110,21 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool = Fal
     grid = tuner.fit()
     errors = [r.error for r in grid if r.error is not None]
     return experiment, grid, errors
+
+
+def resumes(experiment: Path, name: str, storage: Path, resume: bool | str) -> bool:
+    """Whether the sweep continues `experiment`, checked before Ray starts (nothing is written when refused)."""
+    earlier = (experiment / "tuner.pkl").is_file()
+    if resume == "auto":
+        return earlier
+    if resume and not earlier:
+        what = "no such folder" if not experiment.is_dir() else "no tuner.pkl there (not a Tune experiment)"
+        raise ConfigError(f"sweep --resume: no earlier sweep {name!r} in {str(storage)!r} ({experiment}: {what}); "
+                          f"start it without --resume (or give the --out it ran with)")
+    if not resume and earlier:  # a fresh grid beside the earlier trials: the report would count both
+        raise ConfigError(f"sweep: {str(storage)!r} already holds a sweep {name!r} ({experiment}); continue it with "
+                          f"--resume (or --auto-resume), or start a new one under another --out or sweep name")
+    return bool(resume)
 
 
 def diverged(grid) -> list[str]:

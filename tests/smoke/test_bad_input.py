@@ -128,6 +128,13 @@ def _sweep(body: str, base: str = QUICK):
     return _write("s.yaml", SWEEP.format(base=base) + body)
 
 
+def _both(*setups):
+    def setup(d: Path):
+        for one in setups:
+            one(d)
+    return setup
+
+
 # id: (setup(d) or None, argv (D = the scratch folder, R = its copy of the finished run), expected in stderr)
 CASES = {
     # a resume never destroys data: a damaged checkpoint is refused before anything is touched
@@ -277,6 +284,8 @@ CASES = {
                          ["sweep", "D/s.yaml", "--out", "D/sw"], "arms=['dqn', 'dqn']: each at most once"),
     "sweep-resume-without-a-sweep": (_sweep(""), ["sweep", "D/s.yaml", "--out", "D/sw", "--resume"],
                                      "sweep --resume: no earlier sweep 's'"),
+    "sweep-out-holds-a-sweep": (_both(_sweep(""), _write("sw/s/tuner.pkl", b"")), ["sweep", "D/s.yaml", "--out", "D/sw"],
+                                "sweep: '{D}/sw' already holds a sweep 's'"),
     "sweep-grid-too-large": (_sweep("grid: {baselines.dqn_buffer_capacity: [100, 1000000000000]}\n"),
                              ["sweep", "D/s.yaml", "--out", "D/sw"],
                              "baselines.dqn_buffer_capacity=1000000000000: the run would need ~"),
@@ -302,6 +311,7 @@ def _check_case(case, finished_run, tmp_path, call):
     lines = stderr.strip().splitlines()
     assert code == 2, stderr
     assert "Traceback" not in stderr and len(lines) == 1, stderr
+    expected = expected.replace("{D}", str(tmp_path))
     assert lines[0].startswith("rrt-ray: error: ") and expected in lines[0], lines[0]
     assert tree_hash(tmp_path) == before  # nothing written, nothing removed: byte for byte as it was
 

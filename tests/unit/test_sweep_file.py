@@ -67,3 +67,22 @@ def test_a_sweep_file_is_checked_before_ray_or_torch_is_imported(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.stdout.strip() == "2 []", proc.stdout + proc.stderr
     assert "dqn_buffer_capacity=1000000000000: the run would need ~" in proc.stderr
+
+
+def test_a_sweep_starts_continues_or_is_refused_by_what_its_folder_holds(tmp_path):
+    """Fresh into a folder that holds the same sweep would mix two grids' trials (the report counts both): refused,
+    like --resume with nothing to continue; --auto-resume (resume="auto") picks whichever applies."""
+    from rrt_ray.config import ConfigError
+    from rrt_ray.tune.tuner import resumes
+
+    experiment = tmp_path / "s"
+    assert resumes(experiment, "s", tmp_path, False) is False
+    assert resumes(experiment, "s", tmp_path, "auto") is False
+    with pytest.raises(ConfigError, match="no earlier sweep 's'"):
+        resumes(experiment, "s", tmp_path, True)
+    experiment.mkdir()
+    (experiment / "tuner.pkl").write_bytes(b"")
+    assert resumes(experiment, "s", tmp_path, True) is True
+    assert resumes(experiment, "s", tmp_path, "auto") is True
+    with pytest.raises(ConfigError, match="already holds a sweep 's'.*--resume"):
+        resumes(experiment, "s", tmp_path, False)
