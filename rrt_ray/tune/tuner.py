@@ -79,7 +79,7 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str
     name = spec.name or Path(path).stem
     storage = Path(out_dir or spec.out_dir).resolve()
     experiment = storage / name
-    resume = resumes(experiment, name, storage, resume)
+    resume = resumes(storage, name, resume)
     from rrt_ray.arms.budget import check_memory
 
     for trial in trials:  # each grid point's sizes, before Ray starts (a sampled search axis keeps the base's)
@@ -112,8 +112,10 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str
     return experiment, grid, errors
 
 
-def resumes(experiment: Path, name: str, storage: Path, resume: bool | str) -> bool:
-    """Whether the sweep continues `experiment`, checked before Ray starts (nothing is written when refused)."""
+def resumes(storage: Path, name: str, resume: bool | str) -> bool:
+    """Whether the sweep continues the experiment `storage / name`, checked before Ray starts (nothing is written
+    when refused)."""
+    experiment = storage / name
     earlier = (experiment / "tuner.pkl").is_file()
     if resume == "auto":
         return earlier

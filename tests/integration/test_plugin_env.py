@@ -50,8 +50,8 @@ def rrt_ray(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 
 def test_rooms_by_module_id_on_explorer_actors(tmp_path):
-    """Two actors, each a process that imports the module (one actor is the same path; the other arms grow no
-    forest, so only rrt runs)."""
+    """Two actors, each a process that imports the module (a single actor takes the same path). Only rrt runs:
+    the arm whose actors grow a forest."""
     out = tmp_path / "run"
     proc = rrt_ray("run", str(ROOMS), *sets({**TINY, "explorer.num_actors": 2, "run.arms": ["rrt"]}),
                    "--out", str(out))

@@ -76,13 +76,13 @@ def test_a_sweep_starts_continues_or_is_refused_by_what_its_folder_holds(tmp_pat
     from rrt_ray.tune.tuner import resumes
 
     experiment = tmp_path / "s"
-    assert resumes(experiment, "s", tmp_path, False) is False
-    assert resumes(experiment, "s", tmp_path, "auto") is False
+    assert resumes(tmp_path, "s", False) is False
+    assert resumes(tmp_path, "s", "auto") is False
     with pytest.raises(ConfigError, match="no earlier sweep 's'"):
-        resumes(experiment, "s", tmp_path, True)
+        resumes(tmp_path, "s", True)
     experiment.mkdir()
     (experiment / "tuner.pkl").write_bytes(b"")
-    assert resumes(experiment, "s", tmp_path, True) is True
-    assert resumes(experiment, "s", tmp_path, "auto") is True
+    assert resumes(tmp_path, "s", True) is True
+    assert resumes(tmp_path, "s", "auto") is True
     with pytest.raises(ConfigError, match="already holds a sweep 's'.*--resume"):
-        resumes(experiment, "s", tmp_path, False)
+        resumes(tmp_path, "s", False)
