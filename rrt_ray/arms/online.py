@@ -125,30 +125,29 @@ def run_rrt_online(ctx: Context) -> ArmResult:
     cfg, e, U = ctx.cfg, ctx.cfg.explorer, ctx.cfg.learner.updates
     saved = ctx.checkpoint.load_loop(ARM) if ctx.checkpoint is not None else None
     s = _start(ctx) if saved is None else _restore(ctx, saved)
-    pool = make_pool("rrt", cfg, ctx.seeds.workers(ctx.seeds.tree, ctx.n_workers), weights=s.published[1],
-                     version=s.published[0], goal_on_termination=ctx.spec.goal_on_termination,
-                     on_restart=ctx.restart_events.append)
-    if s.workers is not None:  # each explorer back to its forest and RNG (it already holds the published weights)
-        pool.restore(s.workers, s.restarts)
-    feed = Feed(pool, cfg.tree.n_samples, e.grow_chunk, s.received)
-    with ctx.bar(cfg.tree.n_samples, "rrt:online env steps") as bar:
-        bar.update(s.received)
-        while feed.collecting or s.learner.updates < U:
-            # 1. merge what the explorers sent: every transition once, staleness logged; graph values over it
-            with _timed(s, "explorer/wait_s"):
-                batches = feed.take()
-            _merge(s, batches, bar)
-            _rebuild_graph(s, final=not feed.collecting)
-            # 2. learn at the configured ratio (3. publish, evaluate); after the budget, the rest
-            due = min(U, int(_ratio(cfg) * len(s.buffer))) if feed.collecting else U
-            evaluated = _learn(ctx, s, pool, due)
-            # 4. checkpoint at a loop boundary, so a resumed run continues exactly from here
-            if evaluated and ctx.checkpoint is not None:
-                _merge(s, feed.drain(), bar)  # forests now hold exactly what the buffer holds
-                s.received = feed.received
-                _save(ctx, s, pool)
-    stats, restarts = pool.stats(), pool.restarts
-    pool.close()
+    with make_pool("rrt", cfg, ctx.seeds.workers(ctx.seeds.tree, ctx.n_workers), weights=s.published[1],
+                   version=s.published[0], goal_on_termination=ctx.spec.goal_on_termination,
+                   on_restart=ctx.restart_events.append) as pool:
+        if s.workers is not None:  # each explorer back to its forest and RNG (it already holds the published weights)
+            pool.restore(s.workers, s.restarts)
+        feed = Feed(pool, cfg.tree.n_samples, e.grow_chunk, s.received)
+        with ctx.bar(cfg.tree.n_samples, "rrt:online env steps") as bar:
+            bar.update(s.received)
+            while feed.collecting or s.learner.updates < U:
+                # 1. merge what the explorers sent: every transition once, staleness logged; graph values over it
+                with _timed(s, "explorer/wait_s"):
+                    batches = feed.take()
+                _merge(s, batches, bar)
+                _rebuild_graph(s, final=not feed.collecting)
+                # 2. learn at the configured ratio (3. publish, evaluate); after the budget, the rest
+                due = min(U, int(_ratio(cfg) * len(s.buffer))) if feed.collecting else U
+                evaluated = _learn(ctx, s, pool, due)
+                # 4. checkpoint at a loop boundary, so a resumed run continues exactly from here
+                if evaluated and ctx.checkpoint is not None:
+                    _merge(s, feed.drain(), bar)  # forests now hold exactly what the buffer holds
+                    s.received = feed.received
+                    _save(ctx, s, pool)
+        stats, restarts = pool.stats(), pool.restarts
     warm = e.warmup_steps
     return ArmResult(rows=s.rows, env_steps_by_phase={"warmup": warm, "tree": len(s.buffer) - warm},
                      updates=s.learner.updates, wall_s=time.perf_counter() - s.t0,

@@ -26,19 +26,17 @@ from rrt_ray.types import Transitions
 
 def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[Transitions, list[dict]]:
     """Grow n transitions with `kind` collectors (inline or Ray actors), with a progress bar."""
-    pool = make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), on_restart=ctx.restart_events.append,
-                     **kw)
     chunk = ctx.cfg.explorer.grow_chunk * ctx.n_workers  # each actor grows one grow_chunk per call
     parts = []
-    with ctx.bar(n, desc) as bar:
+    with make_pool(kind, ctx.cfg, ctx.seeds.workers(stream, ctx.n_workers), on_restart=ctx.restart_events.append,
+                   **kw) as pool, ctx.bar(n, desc) as bar:
         done = 0
         while done < n:
             k = min(chunk, n - done)
             parts.append(pool.grow(k))
             done += k
             bar.update(k)
-    stats = pool.stats()
-    pool.close()
+        stats = pool.stats()
     return Transitions.concatenate(parts), stats
 
 
@@ -131,8 +129,6 @@ def run_dqn(ctx: Context) -> ArmResult:
     total = b.dqn_env_steps or cfg.tree.n_samples
     learner = ctx.new_learner(value_target="td")  # standard DQN: graph targets are for fixed pools
     version, weights = learner.get_weights()
-    collector = make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version,
-                          on_restart=ctx.restart_events.append)
     buffer = UniformReplay(b.dqn_buffer_capacity, ctx.obs_dim, circular=True)
     rng = np.random.default_rng(ctx.seeds.minibatch)
     U = cfg.learner.updates
@@ -141,7 +137,8 @@ def run_dqn(ctx: Context) -> ArmResult:
     # inline: one env step at a time; on a Ray actor a round trip per step would dominate, so
     # grow_chunk steps per call, with epsilon and weights updated once per chunk
     chunk = 1 if cfg.explorer.num_actors == 0 else cfg.explorer.grow_chunk
-    with ctx.bar(total, "dqn:env steps") as bar:
+    with make_pool("epsilon_greedy", cfg, ctx.seeds.workers(ctx.seeds.dqn, 1), weights=weights, version=version,
+                   on_restart=ctx.restart_events.append) as collector, ctx.bar(total, "dqn:env steps") as bar:
         for start in range(0, total, chunk):
             k = min(chunk, total - start)
             step = start + k
@@ -157,7 +154,6 @@ def run_dqn(ctx: Context) -> ArmResult:
             if learner.updates and learner.version != version:
                 version, weights = learner.get_weights()
                 collector.set_weights(version, weights)
-    collector.close()
     return ArmResult(rows=rows, env_steps_by_phase={"epsilon_greedy": total}, updates=learner.updates,
                      wall_s=time.perf_counter() - t0,
                      extra={"buffer": buffer.contents(), "q_bound_exceeded_at": learner.q_bound_exceeded_at})

@@ -47,7 +47,15 @@ class CollectionPool(ABC):
                pending(i)              transitions requested and not yet collected (of worker i, or all)
     Each pool counts its own worker restarts (`restarts`, `restart_counts`); `on_restart`, if given, hears of
     each one as it happens (the run's tally, arms/context.Context.restart_events).
+    A pool is a context manager: leaving the block closes it, on an error too (a Tune actor reused for the next
+    trial must not keep this one's explorer actors, which hold its placement group's CPUs).
     """
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     @abstractmethod

@@ -39,7 +39,9 @@ def trainable(params: dict[str, Any]) -> None:
     overrides = {**sweep["fixed"], **trial_overrides(trial), **sampled}
     overrides["run.progress"] = False
     cfg = build_config(sweep["base"], overrides)
-    run_dir = Path(tune.get_context().get_trial_dir()) / "run"
+    # the trial's folder under the sweep's --out (a local path), written in place: get_trial_dir() names a staging
+    # folder in Ray's temp dir, and a different one in a reused actor, which Tune does not copy back
+    run_dir = Path(tune.get_context().get_storage().trial_fs_path) / "run"
     resume = None
     checkpoint = tune.get_checkpoint()
     if checkpoint is not None:  # a retry after the trial's process died: continue from the last report
@@ -97,8 +99,10 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str
         tuner = tune.Tuner(
             fn,
             param_space=param_space,
+            # reuse_actors: the next trial runs in the finished one's process, its imports (torch, RLlib) already
+            # paid; run() keeps nothing between runs, and each pool closes its explorer actors when it ends
             tune_config=tune.TuneConfig(num_samples=spec.num_samples, max_concurrent_trials=spec.max_concurrent_trials,
-                                        trial_dirname_creator=lambda t: _dirname(t)),
+                                        trial_dirname_creator=lambda t: _dirname(t), reuse_actors=True),
             run_config=tune.RunConfig(
                 name=name, storage_path=str(storage),
                 failure_config=tune.FailureConfig(max_failures=spec.max_failures),

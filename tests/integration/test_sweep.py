@@ -40,6 +40,22 @@ def test_tiny_sweep_all_arms_then_report(ray_local, tmp_path):
     assert all(k == keys["rrt"] for k in keys.values()), {a: k ^ keys["rrt"] for a, k in keys.items() if k != keys["rrt"]}
     assert {"eval/return_mean", "eval/val_return_mean", "env_steps", "updates"} <= keys["rrt"]
 
+    # Tune reused one process for every trial (reuse_actors), and a trial that ran after three others in it gives
+    # the numbers of the same config run afresh in this process: run() carries nothing from one run to the next
+    pids = {int(json.loads(line)["pid"]) for r in grid for line in (Path(r.path) / "result.json").read_text().splitlines()}
+    assert len(pids) < len(grid), pids
+    from rrt_ray.arms.run import run
+    from rrt_ray.config import build_config
+    from rrt_ray.tune.sweep import load_sweep, trial_overrides
+
+    _, base, trials = load_sweep(sweep_file)
+    dqn_trial = next(t for t in trials if t["arm"] == "dqn")
+    run(build_config(base["base"], {**base["fixed"], **trial_overrides(dqn_trial)}), tmp_path / "fresh")
+    swept = next(Path(r.path) for r in grid if r.config["trial"]["arm"] == "dqn")
+    numbers = ["updates", "env_steps", "eval/return_mean", "eval/val_return_mean", "learner/td_loss", "learner/q_mean"]
+    fresh = pd.read_csv(tmp_path / "fresh" / "evaluations.csv")[numbers]
+    pd.testing.assert_frame_equal(pd.read_csv(swept / "run" / "evaluations.csv")[numbers], fresh)
+
     # each trial left an ordinary run folder; the report reads them all
     summaries = sorted(experiment.glob("*/run/summary.json"))
     assert len(summaries) == len(ALL_ARMS)
