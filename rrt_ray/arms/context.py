@@ -23,7 +23,7 @@ from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
-from rrt_ray.learner.network import NumpyQ
+from rrt_ray.learner.numpy_q import NumpyQ
 
 
 @dataclass

@@ -21,7 +21,7 @@ import torch
 
 from rrt_ray.arms.context import ArmResult
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.learner.network import Weights
+from rrt_ray.learner.numpy_q import Weights
 from rrt_ray.types import Transitions
 
 RL_ZOO_SOURCE = "rl_zoo3 2.9.2 rl_zoo3/hyperparams/dqn.yml"

@@ -16,7 +16,7 @@ from rrt_ray.config import EnvConfig
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.protocol import BatchStep, BatchedEnv
 from rrt_ray.learner.forest_policy import episode_memory
-from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.numpy_q import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
 
 

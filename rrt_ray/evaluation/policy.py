@@ -41,7 +41,7 @@ def register_kind(kind: str, build: Callable[[dict, dict[str, np.ndarray]], QFn]
 
 
 def _mlp_q(header: dict, arrays: dict[str, np.ndarray]) -> QFn:
-    from rrt_ray.learner.network import NumpyQ  # the evaluator's own forward, so scores match it exactly
+    from rrt_ray.learner.numpy_q import NumpyQ  # the evaluator's own forward, so scores match it exactly
 
     return NumpyQ(arrays, header["spec"]["activation"])
 
@@ -52,7 +52,7 @@ register_kind("mlp_q", _mlp_q)
 def _forest(header: dict, arrays: dict[str, np.ndarray]) -> QFn:
     """The forest's graph values at the observation's vertex, the network (net.* arrays) elsewhere."""
     from rrt_ray.learner.forest_policy import ForestQ
-    from rrt_ray.learner.network import NumpyQ
+    from rrt_ray.learner.numpy_q import NumpyQ
 
     net = {k: v for k, v in arrays.items() if not k.startswith("forest.")}
     return ForestQ.from_arrays(arrays, NumpyQ(net, header["spec"]["activation"]) if net else None)

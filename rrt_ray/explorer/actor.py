@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 
 import ray
-import torch
 
 from rrt_ray.learner.threads import pin_blas_for_process
 
@@ -22,8 +21,10 @@ class NotBuilt(RuntimeError):
 
 class ExplorerShell:
     def __init__(self):
-        torch.set_num_threads(1)  # actors share the machine's cores with each other and the learner
-        pin_blas_for_process(1)  # and numpy's BLAS (the explorers' Q forwards) at one thread too
+        # actors share the machine's cores with each other and the learner: numpy's BLAS (the explorers' Q
+        # forwards) at one thread. No torch here (~2 s of imports per actor): Ray's OMP_NUM_THREADS covers a
+        # plug-in env that brings it
+        pin_blas_for_process(1)
         # built by the driver's first call, not here: a Ray restart re-runs __init__ with no
         # object-store arguments to lose, and the driver's `build` then re-seeds and re-syncs it
         self.worker = None

@@ -10,7 +10,7 @@ import numpy as np
 
 from rrt_ray.envs import make_env
 from rrt_ray.explorer.ids import id_base
-from rrt_ray.learner.network import NumpyQ, Weights
+from rrt_ray.learner.numpy_q import NumpyQ, Weights
 from rrt_ray.learner.threads import blas_pinned
 from rrt_ray.types import Transitions
 

@@ -16,7 +16,8 @@ import torch
 import torch.nn.functional as F
 
 from rrt_ray.errors import DivergenceError
-from rrt_ray.learner.network import QNetwork, Weights
+from rrt_ray.learner.network import QNetwork
+from rrt_ray.learner.numpy_q import Weights
 
 
 def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor,

@@ -1,7 +1,4 @@
-"""The Q-network (paper: MLP [256, 256] relu) in torch for learning and in numpy for the tree's hot path.
-
-A torch forward at batch 1 costs ~3x a numpy one, so explorers evaluate the same weights in numpy.
-"""
+"""The Q-network (paper: MLP [256, 256] relu) in torch, for learning; `numpy_q.NumpyQ` runs its weights."""
 
 from __future__ import annotations
 
@@ -9,7 +6,7 @@ import numpy as np
 import torch
 from torch import nn
 
-Weights = dict[str, np.ndarray]
+from rrt_ray.learner.numpy_q import Weights
 
 
 def input_affine(low, high, obs_dim: int) -> tuple[np.ndarray, np.ndarray]:
@@ -91,44 +88,3 @@ class QNetwork(nn.Module):
             weights["net.0.bias"] = (b_raw + w_raw.astype(np.float64) @ self.input_offset.numpy()).astype(b_raw.dtype)
             weights["net.0.weight"] = (w_raw.astype(np.float64) / self.input_scale.numpy()[None, :]).astype(w_raw.dtype)
         self.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
-
-
-class NumpyQ:
-    """Callable obs -> Q values, from a `QNetwork` state dict (weights as numpy arrays).
-
-    `activation` is one name for every hidden layer, or one per hidden layer (a peer's network folded into
-    this layout, e.g. RLlib's tanh encoder under relu dueling heads)."""
-
-    def __init__(self, weights: Weights, activation: str | tuple[str, ...] = "relu"):
-        linear = sorted({k.rsplit(".", 1)[0] for k in weights if k.startswith("net.")}, key=lambda k: int(k.split(".")[1]))
-        self.features = None
-        if "features.weight" in weights:
-            self.features = (np.ascontiguousarray(weights["features.weight"].T, np.float32),
-                             np.asarray(weights["features.bias"], np.float32))
-        # store transposed, contiguous float32: obs @ W.T is the hot operation
-        self.layers = [
-            (np.ascontiguousarray(weights[f"{name}.weight"].T, np.float32), np.asarray(weights[f"{name}.bias"], np.float32))
-            for name in linear
-        ]
-        self.activation = activation
-        hidden = len(self.layers) - 1
-        self.activations = (activation,) * hidden if isinstance(activation, str) else tuple(activation)
-        if len(self.activations) != hidden:
-            raise ValueError(f"activation={activation!r}: one per hidden layer ({hidden})")
-        self.n_actions = self.layers[-1][1].shape[0]
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, np.float32)
-        if self.features is not None:
-            h = x @ self.features[0] + self.features[1]
-            x = np.concatenate([np.sin(h), np.cos(h)], axis=1)
-        last = len(self.layers) - 1
-        for i, (w, b) in enumerate(self.layers):
-            x = x @ w
-            x += b
-            if i < last:
-                if self.activations[i] == "relu":
-                    np.maximum(x, 0.0, out=x)
-                else:
-                    np.tanh(x, out=x)
-        return x

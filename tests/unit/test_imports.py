@@ -21,6 +21,8 @@ A package is named by its dotted path (`rrt_ray.envs`) and stands for its `__ini
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -172,3 +174,25 @@ def test_graph_sees_lazy_relative_and_from_package_imports(tmp_path):
 ])
 def test_cycle_finder(graph, expected):
     assert find_cycle(graph) == expected
+
+
+def test_a_process_that_only_acts_never_imports_torch():
+    """An explorer actor's process (the pool's module, a collector of each kind growing a few steps) and the
+    evaluator never import torch: ~2 s of CPU saved in every actor a run starts."""
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "import rrt_ray.distributed.ray_pool, rrt_ray.evaluation.policy, rrt_ray.evaluation.evaluate\n"
+        "from rrt_ray.config import build_config\n"
+        "from rrt_ray.distributed.collect import worker_factory\n"
+        "rng = np.random.default_rng(0)\n"
+        "w = {'net.0.weight': rng.normal(size=(8, 4)), 'net.0.bias': np.zeros(8),\n"
+        "     'net.2.weight': rng.normal(size=(2, 8)), 'net.2.bias': np.zeros(2)}\n"
+        "cfg = build_config({})  # the paper's forest: Q-guided (cosine of softmax Q)\n"
+        "for kind in ('rrt', 'random', 'epsilon_greedy'):\n"
+        "    worker = worker_factory(kind, cfg, np.random.SeedSequence(0), weights=w)()\n"
+        "    assert len(worker.grow(30)) == 30, kind\n"
+        "    worker.stats()\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[2])

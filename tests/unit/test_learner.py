@@ -216,7 +216,7 @@ def test_rllib_arm_records_the_options_it_cannot_replicate():
 def test_fourier_features_fold_the_input_scaling_and_numpy_matches_torch():
     import torch
 
-    from rrt_ray.learner.network import NumpyQ, QNetwork
+    from rrt_ray.learner import NumpyQ, QNetwork
 
     torch.manual_seed(0)
     low, high = np.array([-1.2, -0.07]), np.array([0.6, 0.07])

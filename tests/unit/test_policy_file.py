@@ -11,7 +11,7 @@ from rrt_ray.arms.context import Context
 from rrt_ray.config import build_config
 from rrt_ray.evaluation import policy as pol
 from rrt_ray.evaluation.results import select_snapshot
-from rrt_ray.learner.network import NumpyQ, QNetwork
+from rrt_ray.learner import NumpyQ, QNetwork
 
 
 def scaled_weights():

@@ -67,7 +67,7 @@ def test_q_net_weights_compute_sb3s_q_values():
     import torch
     from stable_baselines3 import DQN
 
-    from rrt_ray.learner.network import NumpyQ
+    from rrt_ray.learner.numpy_q import NumpyQ
 
     for env_id in ("CartPole-v1", "Acrobot-v1"):
         model = DQN("MlpPolicy", gym.make(env_id), policy_kwargs={"net_arch": [256, 256]}, seed=0, device="cpu")

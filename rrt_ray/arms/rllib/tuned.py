@@ -28,7 +28,7 @@ from rrt_ray.distributed.ray_start import start_ray
 from rrt_ray.envs import make_env
 from rrt_ray.errors import DivergenceError
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.learner.network import NumpyQ
+from rrt_ray.learner.numpy_q import NumpyQ
 
 SOURCE = "ray-project/ray rllib/tuned_examples/dqn/cartpole_dqn.py (the version importing ray.rllib.examples.utils, as Ray 2.61)"
 TUNED_EXAMPLE = {  # .training(...) and .rl_module(...) of that file; everything else is DQNConfig's default

@@ -15,7 +15,8 @@ import torch
 
 from rrt_ray.arms.context import Seeds
 from rrt_ray.config import Config
-from rrt_ray.learner.network import NumpyQ, QNetwork, Weights
+from rrt_ray.learner.network import QNetwork
+from rrt_ray.learner.numpy_q import NumpyQ, Weights
 from rrt_ray.types import Transitions
 
 MODULE_ID = "default_policy"
