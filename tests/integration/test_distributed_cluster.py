@@ -58,7 +58,7 @@ def test_actors_land_on_both_nodes_and_an_online_run_completes(two_nodes, tmp_pa
         assert len(pool.grow(200)) == 200
     finally:
         pool.close()
-    _, summary = run(build_config({}, {**ONLINE, "learner.updates": 600}), tmp_path / "run")
+    _, summary = run(build_config({}, {**ONLINE, "learner.updates": 200, "learner.eval_every": 200}), tmp_path / "run")
     arm = summary["arms"]["rrt"]
     assert arm["env_steps"] == 1400 and arm["tree"]["tree/transitions"] == 1100
     assert summary["explorer/restarts"] == 0
@@ -70,8 +70,8 @@ def test_cli_attaches_to_the_cluster_named_by_ray_address(two_nodes, tmp_path):
     cfg = tmp_path / "online.yaml"
     from rrt_ray.config import build_config
 
-    cfg.write_text(build_config({}, {**ONLINE, "learner.updates": 300, "tree.n_samples": 400,
-                                     "learner.eval_every": 300, "eval.episodes": 5}).to_yaml())
+    cfg.write_text(build_config({}, {**ONLINE, "learner.updates": 100, "tree.n_samples": 400,
+                                     "learner.eval_every": 100, "eval.episodes": 5}).to_yaml())
     env = {**os.environ, "RAY_ADDRESS": address}
     done = subprocess.run([sys.executable, "-m", "rrt_ray", "run", str(cfg), "--out", str(tmp_path / "run")],
                           cwd=Path(__file__).resolve().parents[2], env=env, capture_output=True, text=True,

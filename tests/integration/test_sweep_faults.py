@@ -1,6 +1,7 @@
 """Trial faults: a trial whose process dies resumes from its last Tune checkpoint with the same totals;
-an interrupted sweep continues with `rrt-ray sweep --resume`. Each sweep runs as a real CLI process with
-its own local Ray, which the test ends by process group (never `ray stop`)."""
+an interrupted sweep continues with `rrt-ray sweep --resume`. Each sweep that is killed or interrupted runs as a
+real CLI process with its own local Ray, which the test ends by process group (never `ray stop`); the resume runs
+`rrt-ray sweep --resume` in the test process."""
 
 import json
 import os
@@ -12,11 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import cli_main
+
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ("learner.updates: 120, learner.eval_every: 10, learner.batch_size: 32, guide.pool_size: 200,"
         " tree.n_samples: 300, eval.episodes: 3, network.hidden: [32], explorer.warmup_steps: 50,"
         " explorer.grow_chunk: 10")
-LONGER = TINY.replace("learner.updates: 120", "learner.updates: 1500").replace("tree.n_samples: 300", "tree.n_samples: 1450")
+# a checkpoint every 50 updates (each copies the run's state into a Tune checkpoint), 3 validation episodes
+LONGER = (TINY.replace("learner.updates: 120", "learner.updates: 1500").replace("tree.n_samples: 300", "tree.n_samples: 1450")
+          .replace("learner.eval_every: 10,", "learner.eval_every: 50,") + ", eval.validation_episodes: 3")
 
 
 def start_sweep(sweep_file: Path, out: Path, *extra: str) -> subprocess.Popen:
@@ -105,7 +110,7 @@ def test_trial_killed_twice_resumes_from_its_tune_checkpoint_with_the_same_total
 
 
 @pytest.mark.ray
-def test_interrupted_sweep_continues_with_resume(tmp_path):
+def test_interrupted_sweep_continues_with_resume(ray_local, tmp_path):
     sweep_file = tmp_path / "three.yaml"
     # long enough (≈ 10 s a trial) that the interrupt always lands while trials are left: the test must fail
     # if Ctrl-C did nothing, so no clause may accept a sweep that finished on its own
@@ -122,8 +127,9 @@ def test_interrupted_sweep_continues_with_resume(tmp_path):
     done_before = {p: p.stat().st_mtime for p in sorted((out / "three").glob("*/run/summary.json"))}
     assert 1 <= len(done_before) < 3, f"{len(done_before)} trials finished: the interrupt did not stop the sweep"
 
-    code, log = finish(start_sweep(sweep_file, out, "--resume"), 300)
-    assert code == 0, log[-3000:]
+    # the command it names, in this process on the tier's Ray: the interrupt needed a process of its own, the
+    # resume reads only the experiment folder (a second process start-up with its own Ray cost ~10 s)
+    assert cli_main("sweep", sweep_file, "--out", out, "--no-report", "--resume") == 0
     summaries = sorted((out / "three").glob("*/run/summary.json"))
     assert len(summaries) == 3
     for path, mtime in done_before.items():
