@@ -210,7 +210,7 @@ def _resume_hint(run_dir):
 def _sweep(args) -> int:
     import shlex
 
-    from rrt_ray.tune.tuner import diverged, sweep, unfinished
+    from rrt_ray.tune.tuner import diverged, sweep, trial_count, unfinished
 
     overrides = dict(parse_override(o) for o in args.overrides)
     again = ["rrt-ray", "sweep", args.sweep, *[a for o in args.overrides for a in ("--set", o)]]
@@ -220,9 +220,9 @@ def _sweep(args) -> int:
     args.continue_with = lambda: f"; continue with: {resume}"
     experiment, grid, errors = sweep(args.sweep, overrides, resume="auto" if args.auto_resume else args.resume,
                                      out_dir=args.out)
-    left = unfinished(grid)
+    left = unfinished(grid, trial_count(args.sweep, overrides))
     if left:  # Tune caught the Ctrl-C itself, saved the experiment and returned
-        print(f"rrt-ray: interrupted with {len(left)} trial(s) unfinished; continue with: {resume}", file=sys.stderr)
+        print(f"rrt-ray: interrupted with {left} trial(s) unfinished; continue with: {resume}", file=sys.stderr)
         return 130
     if not args.no_report:
         from rrt_ray.report import tables

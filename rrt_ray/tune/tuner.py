@@ -144,9 +144,18 @@ def diverged(grid) -> list[str]:
     return out
 
 
-def unfinished(grid) -> list[str]:
-    """Trial folders that neither finished (run/summary.json) nor failed: a Ctrl-C stopped the sweep before them."""
-    return [str(r.path) for r in grid if r.error is None and not (Path(r.path) / "run" / "summary.json").is_file()]
+def unfinished(grid, expected: int) -> int:
+    """How many of the sweep's `expected` trials neither finished (run/summary.json) nor failed: a Ctrl-C stopped
+    the sweep before them. Tune creates a trial only when it can start it, so the grid a Ctrl-C leaves can lack
+    the trials not begun: they count as well."""
+    ended = [r for r in grid if r.error is not None or (Path(r.path) / "run" / "summary.json").is_file()]
+    return expected - len(ended)
+
+
+def trial_count(path: str, overrides: dict[str, Any] | None = None) -> int:
+    """The trials a sweep file asks for: every grid point `num_samples` times."""
+    spec, _, trials = load_sweep(path, overrides)
+    return len(trials) * spec.num_samples
 
 
 def _dirname(trial) -> str:

@@ -86,3 +86,26 @@ def test_a_sweep_starts_continues_or_is_refused_by_what_its_folder_holds(tmp_pat
     assert resumes(tmp_path, "s", "auto") is True
     with pytest.raises(ConfigError, match="already holds a sweep 's'.*--resume"):
         resumes(tmp_path, "s", False)
+
+
+def test_unfinished_counts_the_trials_tune_never_created(tmp_path):
+    """A Ctrl-C between two trials leaves a grid of the finished ones only (Tune creates a trial when it can start
+    it): the trials not begun are unfinished too, so the sweep exits 130, never 0 on a partial grid."""
+    from types import SimpleNamespace
+
+    from rrt_ray.tune.tuner import trial_count, unfinished
+
+    def trial(name, summary=False, error=None):
+        (tmp_path / name / "run").mkdir(parents=True)
+        if summary:
+            (tmp_path / name / "run" / "summary.json").write_text("{}")
+        return SimpleNamespace(path=str(tmp_path / name), error=error)
+
+    finished, failed, started = trial("a", summary=True), trial("b", error=RuntimeError()), trial("c")
+    assert unfinished([finished], 3) == 2  # two trials never created
+    assert unfinished([finished, failed, started], 3) == 1  # a failure ended; a started one did not
+    assert unfinished([finished, failed], 2) == 0
+    sweep_file = tmp_path / "s.yaml"
+    sweep_file.write_text(f"base: {ROOT / 'configs/cartpole_quick.yaml'}\narms: [rrt, dqn]\nseeds: [0, 1, 2]\n"
+                          "grid: {tree.rollout_k: [1, 5]}\n")
+    assert trial_count(str(sweep_file)) == 2 * 3 + 3  # rrt x K x seeds, dqn x seeds (K multiplies tree arms only)
