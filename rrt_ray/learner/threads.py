@@ -9,6 +9,7 @@ libraries numpy (and scipy) loaded, for the duration of a `with` block: torch's 
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 from threadpoolctl import ThreadpoolController
@@ -18,9 +19,21 @@ _modules_seen = 0
 _process_limit = None
 
 
+def _load_numba_blas() -> None:
+    """numba's kernels call scipy's BLAS (scipy.linalg.cython_blas), which their first call loads: loaded with this
+    module, before any limit, so a limit entered before that call covers it too (~0.35 s, paid by numba anyway)."""
+    try:
+        importlib.import_module("scipy.linalg.cython_blas")
+    except ImportError:  # no scipy: numba has no BLAS of its own to load either
+        pass
+
+
+_load_numba_blas()
+
+
 def _get() -> ThreadpoolController:
     """The BLAS libraries loaded so far. Discovery is ~0.1 ms, entering a limit then ~10 us, so it is
-    redone only after new imports: one may load another BLAS (numba's first compile loads scipy's)."""
+    redone only after new imports: one may load another BLAS."""
     global _controller, _modules_seen
     if _controller is None or len(sys.modules) != _modules_seen:
         _controller = ThreadpoolController()

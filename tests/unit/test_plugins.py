@@ -61,6 +61,8 @@ def plugin(tmp_path, monkeypatch):
 
     yield write
     for key in set(gym.registry) - gym_before:
+        entry = gym.registry[key].entry_point  # its module registers it on import: a later import must run it again
+        modules.append(entry.split(":")[0] if isinstance(entry, str) else getattr(entry, "__module__", ""))
         del gym.registry[key]
     registry._REGISTRY.clear()
     registry._REGISTRY.update(ours_before)
