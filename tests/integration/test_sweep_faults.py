@@ -72,7 +72,9 @@ def test_trial_killed_twice_resumes_from_its_tune_checkpoint_with_the_same_total
     def checkpointed_trial():
         for trial in (out / "online").glob("*_arm=*"):
             result = last_result(trial)
-            if (result and result.get("updates", 0) >= 100 + 300 * len(killed) and list(trial.glob("checkpoint_*"))
+            # past the warm-up by two checkpoints (50 updates apart): should Tune not have persisted the latest one
+            # yet, the retry's is still inside the online loop, and resumes it rather than start it over
+            if (result and result.get("updates", 0) >= 200 + 300 * len(killed) and list(trial.glob("checkpoint_*"))
                     and all(result["pid"] != k["pid"] for k in killed)):  # a life not killed yet, checkpointed
                 return trial, result
         return None
