@@ -48,6 +48,12 @@ def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float)
     return ((q_all + bonus).max(dim=1).values - q_all.gather(1, expert_action[:, None]).squeeze(1)).mean()
 
 
+def learning_rate(cfg, update: int) -> float:
+    """lr for the update after `update` updates: linear from lr to lr * lr_final over learner.updates."""
+    progress = min(update / max(cfg.updates - 1, 1), 1.0)
+    return cfg.lr * (1.0 - (1.0 - cfg.lr_final) * progress)
+
+
 def divergence(update: int, values: dict[str, float], limit: float | None) -> DivergenceError | None:
     """The first of `values` that diverged: a non-finite value, or a Q value (not the loss) beyond `limit`
     (learner.divergence_limit; None: only non-finite values count)."""
@@ -116,6 +122,8 @@ class DQNLearner:
         self._check(self.updates + 1, {"learner/td_loss": td_loss.item(), "learner/q_max": q_max,
                                        "learner/q_min": q_min, "learner/td_target_max": y.abs().max().item()})
         self.optimizer.zero_grad(set_to_none=True)
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(cfg, self.updates)
         loss.backward()
         if cfg.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.q.parameters(), cfg.grad_clip)

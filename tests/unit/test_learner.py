@@ -251,3 +251,22 @@ def test_the_margin_loss_makes_the_expert_action_lead_only_when_it_is_on(weight)
         assert float(q[1] - q[0]) >= 0.8 - 1e-2
     else:
         assert float(q[1] - q[0]) < 0.8 and not torch.equal(q, before)  # trained, but no margin
+
+
+def test_lr_final_decays_linearly_to_its_fraction_and_one_keeps_it_constant():
+    decaying = _learner(lr_final=0.1)  # lr 1e-2 over 100 updates
+    seen = []
+    for _ in range(120):  # past learner.updates it stays at the final rate
+        decaying.update(_batch())
+        seen.append(decaying.optimizer.param_groups[0]["lr"])
+    assert seen[0] == pytest.approx(1e-2) and seen[99] == pytest.approx(1e-3) and seen[119] == pytest.approx(1e-3)
+    assert seen[50] == pytest.approx(1e-2 * (1 - 0.9 * 50 / 99))
+    assert np.all(np.diff(seen[:100]) < 0)
+    constant = _learner()
+    for _ in range(3):
+        constant.update(_batch())
+    assert constant.optimizer.param_groups[0]["lr"] == pytest.approx(1e-2)
+    restored = _learner(lr_final=0.1)
+    restored.restore(decaying.save())
+    restored.update(_batch())  # the schedule follows the restored update count, not a fresh start
+    assert restored.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
