@@ -82,10 +82,10 @@ class Context:
         # every explorer-actor restart of the run, every pool's (pools come and go; a resume puts them back)
         self.restart_events: list[dict] = []
 
-    def new_learner(self, value_target: str | None = None) -> DQNLearner:
+    def new_learner(self, value_target: str | None = None, updates: int | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
                           learner_cfg=self.cfg.learner, seed=self.seeds.learner_init, q_bounds=self.q_bounds,
-                          value_target=value_target, input_bounds=self.obs_bounds)
+                          value_target=value_target, input_bounds=self.obs_bounds, total_updates=updates)
 
     def bar(self, total: int, desc: str):
         from tqdm.auto import tqdm

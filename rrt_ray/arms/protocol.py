@@ -86,9 +86,9 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     if cfg.guide.pool_size > 0:
         # (a) the guide: a DQN trained on a random-walk pool
         pool, _ = collect(ctx, "random", ctx.seeds.guide_pool, cfg.guide.pool_size, "rrt:guide pool")
-        guide = ctx.new_learner()
-        guide_rows = train_offline(ctx, "rrt", "guide", guide, pool, cfg.guide.updates or cfg.learner.updates,
-                                   env_steps=len(pool))
+        guide_updates = cfg.guide.updates or cfg.learner.updates
+        guide = ctx.new_learner(updates=guide_updates)
+        guide_rows = train_offline(ctx, "rrt", "guide", guide, pool, guide_updates, env_steps=len(pool))
         phases["guide_pool"] = len(pool)
         extra["guide_final_eval"] = guide_rows[-1]["eval/return_mean"]
         version, weights = guide.get_weights()

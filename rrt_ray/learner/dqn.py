@@ -48,9 +48,9 @@ def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float)
     return ((q_all + bonus).max(dim=1).values - q_all.gather(1, expert_action[:, None]).squeeze(1)).mean()
 
 
-def learning_rate(cfg, update: int) -> float:
-    """lr for the update after `update` updates: linear from lr to lr * lr_final over learner.updates."""
-    progress = min(update / max(cfg.updates - 1, 1), 1.0)
+def learning_rate(cfg, update: int, total: int) -> float:
+    """lr for the update after `update` updates: linear from lr to lr * lr_final over `total` updates."""
+    progress = min(update / max(total - 1, 1), 1.0)
     return cfg.lr * (1.0 - (1.0 - cfg.lr_final) * progress)
 
 
@@ -68,12 +68,14 @@ def divergence(update: int, values: dict[str, float], limit: float | None) -> Di
 class DQNLearner:
     def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int,
                  q_bounds: tuple[float, float] | None = None, value_target: str | None = None,
-                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None):
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None, total_updates: int | None = None):
         """q_bounds: (lowest, highest) return the rewards allow, if known; tracked, and clips targets
         when learner.clip_targets is on. value_target: overrides learner.target (circular buffers: td).
-        input_bounds: the observation space's (low, high), used when network.input_norm is obs_bounds."""
+        input_bounds: the observation space's (low, high), used when network.input_norm is obs_bounds.
+        total_updates: what learner.lr_final's schedule spans (default learner.updates; the guide has its own)."""
         torch.manual_seed(seed)
         self.cfg = learner_cfg
+        self.total_updates = total_updates or learner_cfg.updates
         self.value_target = value_target or learner_cfg.target
         self.activation = network_cfg.activation
         bounds = input_bounds if network_cfg.input_norm == "obs_bounds" else None
@@ -123,7 +125,7 @@ class DQNLearner:
                                        "learner/q_min": q_min, "learner/td_target_max": y.abs().max().item()})
         self.optimizer.zero_grad(set_to_none=True)
         for group in self.optimizer.param_groups:
-            group["lr"] = learning_rate(cfg, self.updates)
+            group["lr"] = learning_rate(cfg, self.updates, self.total_updates)
         loss.backward()
         if cfg.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.q.parameters(), cfg.grad_clip)

@@ -270,3 +270,12 @@ def test_lr_final_decays_linearly_to_its_fraction_and_one_keeps_it_constant():
     restored.restore(decaying.save())
     restored.update(_batch())  # the schedule follows the restored update count, not a fresh start
     assert restored.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+
+
+def test_lr_final_spans_the_updates_the_learner_is_given():
+    cfg = Config(learner={"lr": 1e-2, "updates": 100, "batch_size": 2, "lr_final": 0.5}, network={"hidden": [8]})
+    guide = DQNLearner(obs_dim=2, n_actions=2, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0,
+                       total_updates=11)
+    for _ in range(11):
+        guide.update(_batch())
+    assert guide.optimizer.param_groups[0]["lr"] == pytest.approx(0.5e-2)  # its 11, not learner.updates' 100
