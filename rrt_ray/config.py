@@ -107,8 +107,8 @@ class LearnerConfig(_Section):
     lr: float = Field(default=1e-3, gt=0)
     """Adam learning rate"""
     lr_final: float = Field(default=1.0, gt=0, le=1)
-    """the learning rate at the last update, as a fraction of lr, reached linearly over learner.updates;
-    1 = constant"""
+    """the learning rate at the last update, as a fraction of lr, reached linearly over the learner's updates
+    (learner.updates; the guide's guide.updates); 1 = constant"""
     gamma: float = Field(default=0.999, ge=0, le=1)
     """discount factor (paper: 0.999)"""
     batch_size: int = Field(default=1000, ge=1)
