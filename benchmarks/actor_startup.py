@@ -57,11 +57,12 @@ def main() -> None:
 
     from rrt_ray.config import build_config
 
+    from rrt_ray.learner.network import QNetwork
+
     cfg = build_config({}, {"explorer.num_actors": 1})  # CartPole, the paper's Q-guided forest
-    rng = np.random.default_rng(0)
-    weights = {"net.0.weight": rng.normal(size=(256, 4)).astype(np.float32), "net.0.bias": np.zeros(256, np.float32),
-               "net.2.weight": rng.normal(size=(256, 256)).astype(np.float32), "net.2.bias": np.zeros(256, np.float32),
-               "net.4.weight": rng.normal(size=(2, 256)).astype(np.float32), "net.4.bias": np.zeros(2, np.float32)}
+    # the guide's weights as the learner ships them (this driver's torch import is not what is timed: actors are
+    # processes of their own)
+    weights = QNetwork(4, 2, list(cfg.network.hidden), cfg.network.activation).get_weights()
     ray.init(address="local", num_cpus=2, include_dashboard=False,
              _temp_dir=tempfile.mkdtemp(prefix="rrt-bench-", dir="/tmp"))  # short: Ray's socket paths
     times = {"bare actor (the floor)": [], "bare actor importing torch": [], "explorer actor, first transition": []}
