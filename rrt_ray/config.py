@@ -356,10 +356,15 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+ROOT_STEPS = 6250
+"""tree steps per root where each reset seed draws its own layout: 16 roots at 100,000 (DoorKey-8x8, seeds 0-1,
+validation success of the forest policy 0.96 / 0.98 against 0.68 / 0.84 with one root; docs/learning.md item 11)"""
+
 BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size (run.mode online: S - explorer.warmup_steps); "
                "baselines.dqn_env_steps = "
                "baselines.fixed_buffer_size = S; learner.updates = clamp(S // 8, 2000, 8000); "
-               "learner.eval_every = updates // 20 (only where the config leaves them unset)")
+               "learner.eval_every = updates // 20; where each reset seed draws its own layout (MiniGrid), "
+               f"tree.n_roots = max(1, n_samples // {ROOT_STEPS}) (only where the config leaves them unset)")
 
 
 def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
@@ -387,6 +392,8 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     derived = {"tree.n_samples": steps - pool, "baselines.dqn_env_steps": steps,
                "baselines.fixed_buffer_size": steps, "learner.updates": updates,
                "learner.eval_every": max(updates // 20, 1)}
+    if _draws_layouts(data):  # one exhausted layout at a time teaches nothing about the others: spread the roots
+        derived["tree.n_roots"] = max(1, (steps - pool) // ROOT_STEPS)
     out = {}
     for dotted, value in derived.items():
         section, key = dotted.split(".")
@@ -397,6 +404,13 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
             raise ConfigError(f"{dotted}={data[section][key]}: conflicts with run.env_steps={steps} (which sets it "
                               f"to {value}); give one or the other")
     return out
+
+
+def _draws_layouts(data: dict[str, Any]) -> bool:
+    from rrt_ray.envs import registry  # late: envs import gymnasium
+
+    env_id = (data.get("env") or {}).get("id", EnvConfig().id) if isinstance(data.get("env"), dict) else EnvConfig().id
+    return registry.get_spec(str(env_id)).layouts  # an unknown id raises its own ConfigError here
 
 
 RETIRED = {("eval", "forest_resolution"): None}

@@ -309,4 +309,4 @@ def _factory(env_id: str):
 
 for _id, _solved in SOLVED.items():
     register(EnvSpec(_id, _factory(_id), 8 if "DoorKey" in _id else 4, _solved, True, deterministic=True,
-                     reward_range=(0.0, 1.0)))
+                     reward_range=(0.0, 1.0), layouts=True))

@@ -35,6 +35,9 @@ class EnvSpec:
     """the same state and action always give the same next state and reward (tree returns need it)"""
     reward_range: tuple[float, float] | None = None
     """(lowest, highest) standard per-step reward; gives the learner's Q bounds"""
+    layouts: bool = False
+    """each reset seed draws its own layout (walls, objects: MiniGrid), so a policy must generalise across layouts
+    and run.env_steps spreads the forest's roots over many of them (config.ROOT_STEPS)"""
 
 
 _REGISTRY: dict[str, EnvSpec] = {}
