@@ -48,8 +48,9 @@ class RunConfig(_Section):
     """progress bars; None = only on an interactive terminal outside CI"""
     env_steps: Optional[int] = Field(default=None, ge=1)
     """one env-step budget for every arm, every phase counted: sets tree.n_samples (after guide.pool_size),
-    baselines.dqn_env_steps and fixed_buffer_size, and derives learner.updates and eval_every from it (see
-    BUDGET_RULE) wherever the config does not set them itself; None = each size as given"""
+    baselines.dqn_env_steps and fixed_buffer_size, and derives learner.updates and eval_every from it, and
+    tree.n_roots where each reset seed draws its own layout (see BUDGET_RULE), wherever the config does not set
+    them itself; None = each size as given"""
 
     @field_validator("arms")
     @classmethod
@@ -190,7 +191,8 @@ class TreeConfig(_Section):
     discrete env every rollout then reaches new states, and once every node is exhausted the forest resets a
     fresh root, so the roots follow the budget). No effect where states never repeat exactly"""
     n_roots: int = Field(default=1, ge=1)
-    """root states per forest, from env.reset with spawned seeds"""
+    """root states per forest, from env.reset with spawned seeds; run.env_steps derives it where each reset seed
+    draws its own layout (MiniGrid: one root per 6,250 tree steps)"""
     rollout_batch: int = Field(default=1, ge=1)
     """B rollouts advanced in lockstep to batch their Q forwards; 1 = Algorithm 1 exactly"""
     target_batch: int = Field(default=1024, ge=1)

@@ -100,6 +100,24 @@ def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale()
         build_config({**online, "run": {"env_steps": 100, "mode": "online"}})
 
 
+def test_the_budget_spreads_the_roots_only_where_each_reset_draws_its_own_layout():
+    """MiniGrid (EnvSpec.layouts): one root per ROOT_STEPS tree steps, at least one; a fixed-layout env keeps one;
+    a config that sets tree.n_roots keeps its own; the saved config (roots written out) reloads to itself."""
+    pytest.importorskip("minigrid")
+    from rrt_ray.config import ROOT_STEPS, build_config
+
+    grid = {"run": {"env_steps": 100000}, "guide": {"pool_size": 0}, "tree": {"metric": "euclidean_state"},
+            "env": {"id": "MiniGrid-DoorKey-8x8-v0"}}
+    cfg = build_config(grid)
+    assert cfg.tree.n_roots == 100000 // ROOT_STEPS == 16
+    assert build_config(cfg.to_dict()) == cfg
+    assert build_config({**grid, "run": {"env_steps": 3000}}).tree.n_roots == 1
+    assert build_config({**grid, "tree": {"metric": "euclidean_state", "n_roots": 3}}).tree.n_roots == 3
+    assert build_config({**grid, "env": {"id": "SparseKeyDoor-v0"}}).tree.n_roots == 1
+    assert build_config({**grid, "env": {"id": "Acrobot-v1"}}).tree.n_roots == 1
+    assert build_config({"env": {"id": "MiniGrid-DoorKey-8x8-v0"}}).tree.n_roots == 1  # no budget, nothing derived
+
+
 def test_a_retired_field_loads_at_the_value_that_left_it_alone_and_is_refused_at_any_other(tmp_path):
     """A config.yaml saved before eval.forest_resolution was retired (a run folder to resume) still loads where it
     holds null; 0.1 changed what the old version did, so it is refused by name."""
