@@ -360,7 +360,7 @@ def parse_override(item: str) -> tuple[str, Any]:
 
 ROOT_STEPS = 6250
 """tree steps per root where each reset seed draws its own layout: 16 roots at 100,000 (DoorKey-8x8, seeds 0-1,
-validation success of the forest policy 0.96 / 0.98 against 0.68 / 0.84 with one root; docs/learning.md item 11)"""
+validation success of the forest policy 1.00 / 0.98 against 0.68 / 0.84 with one root; docs/learning.md item 11)"""
 
 BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size (run.mode online: S - explorer.warmup_steps); "
                "baselines.dqn_env_steps = "

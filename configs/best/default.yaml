@@ -6,7 +6,7 @@
 # each expanded node tried (expand: all), K = 5; a state the forest already holds is not expanded again
 # (revisits: skip; in a grid world the forest then exhausts a layout and resets into new ones). Where each reset
 # draws its own layout (MiniGrid), run.env_steps also spreads the roots: one per 6,250 tree steps, so a 100k forest
-# grows in 16 layouts instead of exhausting 2 (DoorKey-8x8 seeds 0-1: validation 0.96 / 0.98 against 0.68 / 0.84). The learner:
+# grows in 16 layouts instead of exhausting 2 (DoorKey-8x8 seeds 0-1: validation 1.00 / 0.98 against 0.68 / 0.84). The learner:
 # offline double DQN on inputs scaled by the observation bounds, with graph-value targets: the forest's
 # coinciding states merged into a graph, value iteration over its edges with untried actions at the lowest
 # return the rewards allow, max with TD (optimality tightening). No margin loss on the forest's goal paths
