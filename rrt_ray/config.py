@@ -411,7 +411,8 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
 def _draws_layouts(data: dict[str, Any]) -> bool:
     from rrt_ray.envs import registry  # late: envs import gymnasium
 
-    env_id = (data.get("env") or {}).get("id", EnvConfig().id) if isinstance(data.get("env"), dict) else EnvConfig().id
+    env = data.get("env")
+    env_id = env.get("id", EnvConfig().id) if isinstance(env, dict) else EnvConfig().id
     return registry.get_spec(str(env_id)).layouts  # an unknown id raises its own ConfigError here
 
 
