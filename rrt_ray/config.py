@@ -395,7 +395,7 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
                "baselines.fixed_buffer_size": steps, "learner.updates": updates,
                "learner.eval_every": max(updates // 20, 1)}
     if _draws_layouts(data):  # one exhausted layout at a time teaches nothing about the others: spread the roots
-        derived["tree.n_roots"] = max(1, (steps - pool) // ROOT_STEPS)
+        derived["tree.n_roots"] = max(1, derived["tree.n_samples"] // ROOT_STEPS)
     out = {}
     for dotted, value in derived.items():
         section, key = dotted.split(".")
