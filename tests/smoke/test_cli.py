@@ -117,6 +117,18 @@ def test_ideal_pool_benchmark_runs(tmp_path):
     assert "ideal pool of 150 transitions" in proc.stdout and proc.stdout.count("updates") == 4  # header + 0, 5, 10
 
 
+def test_fourrooms_views_benchmark_runs():
+    """benchmarks/fourrooms_views.py at a tiny size: its move model agrees with the adapter's step_from and its labels
+    reach the goal (both checked before training), then one row per view with rates in [0, 1]."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/fourrooms_views.py"), "--layouts", "1",
+                           "--updates", "5", "--batch", "64", "--test-layouts", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = [line.split("|")[1:-1] for line in proc.stdout.splitlines() if line.startswith(("| planes |", "| ego |"))]
+    assert [r[0].strip() for r in rows] == ["planes", "ego"]
+    assert all(0.0 <= float(r[i]) <= 1.0 for r in rows for i in (4, 5, 6))
+
+
 def test_tree_growth_benchmark_runs():
     """benchmarks/tree_growth.py at tiny sizes: the growth table (both searches, two batch sizes) and the
     alternating marginal-cost table, whose ratios are positive numbers."""

@@ -1,0 +1,168 @@
+"""Can a network act in FourRooms layouts it never saw, given perfect labels? (docs/learning.md item 12)
+
+For L layouts (reset seeds 0..L-1) every reachable state (cell x direction) gets its exact optimal actions by value
+iteration over the layout's own moves (left, right, forward); a [256, 256] MLP is trained by cross-entropy on them
+(behaviour cloning of the exact policy), then acts greedily from the start of 100 unseen layouts (the evaluator's
+test seeds, 1,000,000 + i), 100 steps each. Two inputs: the adapter's observation (`planes`: wall, goal and agent
+planes of the whole grid and the direction one-hot, what every arm sees) and an egocentric view (`ego`: the wall and
+goal planes re-centred on the agent and turned so that it faces one way). A second score adds the agent's own
+history (each (state, action) the episode already took costs 1 logit), no model of the env. This is the best a
+learner on a forest that exhausts L layouts could get from those labels.
+
+    python benchmarks/fourrooms_views.py --view planes ego --layouts 16 64 --updates 6000
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from torch import nn
+
+from rrt_ray.envs.minigrid import DIR_VEC, MiniGridRestorable
+
+TEST_SEED_BASE = 1_000_000  # the evaluator's test seeds
+GAMMA = 0.99
+
+
+class Layout:
+    """One layout's states (x, y, dir), their moves under left/right/forward (-1: into the goal), and the exact
+    optimal actions."""
+
+    def __init__(self, env: MiniGridRestorable, seed: int):
+        lay = env.layout(seed)
+        self.seed, self.lay = seed, lay
+        w = env.width
+        free = [(x, y) for x in range(1, w - 1) for y in range(1, w - 1) if not lay.wall[x, y] and (x, y) != lay.goal]
+        self.keys = [(x, y, d) for (x, y) in free for d in range(4)]
+        self.index = {k: i for i, k in enumerate(self.keys)}
+        n = len(self.keys)
+        self.next = np.zeros((n, 3), np.int64)
+        for (x, y, d), i in self.index.items():
+            self.next[i, 0], self.next[i, 1] = self.index[(x, y, (d - 1) % 4)], self.index[(x, y, (d + 1) % 4)]
+            fx, fy = x + DIR_VEC[d][0], y + DIR_VEC[d][1]
+            self.next[i, 2] = -1 if (fx, fy) == lay.goal else (i if lay.wall[fx, fy] else self.index[(fx, fy, d)])
+        to_go = np.full(n + 1, np.inf)
+        to_go[n] = 0.0  # index n: the goal
+        nxt = np.where(self.next < 0, n, self.next)
+        for _ in range(4 * n):
+            new = np.minimum(to_go[:n], 1 + to_go[nxt].min(1))
+            if np.array_equal(new, to_go[:n]):
+                break
+            to_go[:n] = new
+        steps = 1 + to_go[nxt]
+        # the exact Q at gamma 0.99 with reward 1 at the goal, for every action (pickup, drop, toggle, done: stay)
+        stay = np.broadcast_to(GAMMA ** (1 + to_go[:n, None]), (n, env.n_actions - 3))
+        self.q = np.concatenate([GAMMA ** (steps - 1), stay], 1).astype(np.float32)
+        self.optimal = (steps == steps.min(1, keepdims=True)) & np.isfinite(steps)  # (n, 3)
+        self.start = self.index[tuple(int(v) for v in lay.start[1:4])]
+
+
+def check_moves(env: MiniGridRestorable, layout: Layout, rng: np.random.Generator, n: int = 200) -> None:
+    """The moves above are MiniGrid's own (compared with the adapter's step_from on random (state, action)), and the
+    labels lead to the goal."""
+    for i in rng.integers(len(layout.keys), size=n):
+        a = int(rng.integers(3))
+        x, y, d = layout.keys[i]
+        res = env.step_from(np.array([layout.seed, x, y, d], np.float64), 0, a)
+        j = layout.next[i, a]
+        if j < 0:
+            assert res.terminated, (layout.keys[i], a)
+        else:
+            assert not res.terminated and tuple(int(v) for v in res.state[1:4]) == layout.keys[j], (layout.keys[i], a)
+    s = layout.start  # and the labels are a policy: their first optimal action walks from the start into the goal
+    for _ in range(len(layout.keys)):
+        s = int(layout.next[s, int(np.argmax(layout.optimal[s]))])
+        if s < 0:
+            return
+    raise AssertionError(f"layout {layout.seed}: the optimal actions never reach the goal")
+
+
+def ego_view(layout: Layout, x: int, y: int, d: int, radius: int) -> np.ndarray:
+    wall = np.pad(layout.lay.wall.astype(np.float32), radius, constant_values=1.0)
+    goal = np.zeros_like(wall)
+    goal[layout.lay.goal[0] + radius, layout.lay.goal[1] + radius] = 1.0
+    window = np.stack([wall, goal])[:, x:x + 2 * radius + 1, y:y + 2 * radius + 1]  # the agent at the centre
+    return np.rot90(window, k=-d, axes=(1, 2)).reshape(-1)  # facing the same way whatever d is
+
+
+def observations(env: MiniGridRestorable, layout: Layout, view: str) -> np.ndarray:
+    if view == "ego":
+        return np.stack([ego_view(layout, x, y, d, env.width - 1) for (x, y, d) in layout.keys]).astype(np.float32)
+    return np.stack([env.observe(np.array([layout.seed, x, y, d], np.float64)) for (x, y, d) in layout.keys]
+                    ).astype(np.float32)
+
+
+def score(net: nn.Module, env: MiniGridRestorable, view: str, beta: float, n_test: int) -> tuple[float, float]:
+    """(success rate from the unseen layouts' starts, share of states whose greedy action is optimal)."""
+    wins, optimal, states = 0, 0, 0
+    for seed in range(TEST_SEED_BASE, TEST_SEED_BASE + n_test):
+        layout = Layout(env, seed)
+        with torch.no_grad():
+            logp = torch.log_softmax(net(torch.from_numpy(observations(env, layout, view))), 1).numpy()
+        greedy = logp.argmax(1)
+        optimal += int((layout.optimal[np.arange(len(greedy)), np.minimum(greedy, 2)] & (greedy < 3)).sum())
+        states += len(greedy)
+        s, taken = layout.start, {}
+        for _ in range(env.max_steps):
+            a = int(np.argmax(logp[s] - beta * np.array([taken.get((s, b), 0) for b in range(logp.shape[1])])))
+            taken[(s, a)] = taken.get((s, a), 0) + 1
+            if a >= 3:  # pickup, drop, toggle, done: nothing changes in FourRooms
+                continue
+            if layout.next[s, a] < 0:
+                wins += 1
+                break
+            s = int(layout.next[s, a])
+    return wins / n_test, optimal / states
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--view", nargs="+", choices=["planes", "ego"], default=["planes", "ego"])
+    p.add_argument("--layouts", nargs="+", type=int, default=[16, 64])
+    p.add_argument("--updates", type=int, default=6000)
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--test-layouts", type=int, default=100)
+    p.add_argument("--loss", choices=["ce", "mse"], default="ce",
+                   help="ce: classify the optimal actions; mse: regress the exact Q (gamma 0.99, reward 1 at the goal)")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    env = MiniGridRestorable("MiniGrid-FourRooms-v0")
+    check_moves(env, Layout(env, 0), np.random.default_rng(args.seed))
+    print(f"loss: {args.loss}")
+    print("| view | layouts | states | updates | test success (greedy) | with the episode's action counts | "
+          "optimal-action share | s |\n|---|---|---|---|---|---|---|---|", flush=True)
+    for view in args.view:
+        for n_layouts in args.layouts:
+            t0 = time.time()
+            layouts = [Layout(env, seed) for seed in range(n_layouts)]
+            x = torch.from_numpy(np.concatenate([observations(env, lay, view) for lay in layouts]))
+            labels = np.concatenate([lay.optimal for lay in layouts]).astype(np.float32)
+            y = np.zeros((len(labels), env.n_actions), np.float32)
+            y[:, :3] = labels / labels.sum(1, keepdims=True)  # every optimal action alike
+            y = torch.from_numpy(y)
+            q = torch.from_numpy(np.concatenate([lay.q for lay in layouts]))
+            torch.manual_seed(args.seed)
+            net = nn.Sequential(nn.Linear(x.shape[1], 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                                nn.Linear(256, env.n_actions))
+            opt = torch.optim.Adam(net.parameters(), 1e-3)
+            gen = torch.Generator().manual_seed(args.seed)
+            for _ in range(args.updates):
+                i = torch.randint(len(x), (args.batch,), generator=gen)
+                out = net(x[i])
+                loss = -(y[i] * torch.log_softmax(out, 1)).sum(1).mean() if args.loss == "ce" else \
+                    ((out - q[i]) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            greedy, share = score(net, env, view, 0.0, args.test_layouts)
+            counted, _ = score(net, env, view, 1.0, args.test_layouts)
+            print(f"| {view} | {n_layouts} | {len(x):,} | {args.updates:,} | {greedy:.2f} | {counted:.2f} | "
+                  f"{share:.2f} | {time.time() - t0:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
