@@ -27,7 +27,7 @@ TEST_SEED_BASE = 1_000_000  # the evaluator's test seeds
 GAMMA = 0.99
 
 
-class Layout:
+class ExactLayout:
     """One layout's states (x, y, dir), their moves under left/right/forward (-1: into the goal), and the exact
     optimal actions."""
 
@@ -60,7 +60,7 @@ class Layout:
         self.start = self.index[tuple(int(v) for v in lay.start[1:4])]
 
 
-def check_moves(env: MiniGridRestorable, layout: Layout, rng: np.random.Generator, n: int = 200) -> None:
+def check_moves(env: MiniGridRestorable, layout: ExactLayout, rng: np.random.Generator, n: int = 200) -> None:
     """The moves above are MiniGrid's own (compared with the adapter's step_from on random (state, action)), and the
     labels lead to the goal."""
     for i in rng.integers(len(layout.keys), size=n):
@@ -80,7 +80,7 @@ def check_moves(env: MiniGridRestorable, layout: Layout, rng: np.random.Generato
     raise AssertionError(f"layout {layout.seed}: the optimal actions never reach the goal")
 
 
-def ego_view(layout: Layout, x: int, y: int, d: int, radius: int) -> np.ndarray:
+def ego_view(layout: ExactLayout, x: int, y: int, d: int, radius: int) -> np.ndarray:
     wall = np.pad(layout.lay.wall.astype(np.float32), radius, constant_values=1.0)
     goal = np.zeros_like(wall)
     goal[layout.lay.goal[0] + radius, layout.lay.goal[1] + radius] = 1.0
@@ -88,34 +88,43 @@ def ego_view(layout: Layout, x: int, y: int, d: int, radius: int) -> np.ndarray:
     return np.rot90(window, k=-d, axes=(1, 2)).reshape(-1)  # facing the same way whatever d is
 
 
-def observations(env: MiniGridRestorable, layout: Layout, view: str) -> np.ndarray:
+def observations(env: MiniGridRestorable, layout: ExactLayout, view: str) -> np.ndarray:
     if view == "ego":
         return np.stack([ego_view(layout, x, y, d, env.width - 1) for (x, y, d) in layout.keys]).astype(np.float32)
     return np.stack([env.observe(np.array([layout.seed, x, y, d], np.float64)) for (x, y, d) in layout.keys]
                     ).astype(np.float32)
 
 
-def score(net: nn.Module, env: MiniGridRestorable, view: str, beta: float, n_test: int) -> tuple[float, float]:
-    """(success rate from the unseen layouts' starts, share of states whose greedy action is optimal)."""
-    wins, optimal, states = 0, 0, 0
+def episode(layout: ExactLayout, logp: np.ndarray, beta: float, max_steps: int) -> bool:
+    """One episode from the layout's start, acting by argmax of logp minus beta times the episode's own count of
+    each (state, action) already taken; True if it reaches the goal."""
+    s, taken = layout.start, {}
+    for _ in range(max_steps):
+        a = int(np.argmax(logp[s] - beta * np.array([taken.get((s, b), 0) for b in range(logp.shape[1])])))
+        taken[(s, a)] = taken.get((s, a), 0) + 1
+        if a >= 3:  # pickup, drop, toggle, done: nothing changes in FourRooms
+            continue
+        if layout.next[s, a] < 0:
+            return True
+        s = int(layout.next[s, a])
+    return False
+
+
+def score(net: nn.Module, env: MiniGridRestorable, view: str, betas: tuple[float, ...], n_test: int
+          ) -> tuple[list[float], float]:
+    """(success rate from the unseen layouts' starts for each beta, share of states whose greedy action is
+    optimal)."""
+    wins, optimal, states = [0] * len(betas), 0, 0
     for seed in range(TEST_SEED_BASE, TEST_SEED_BASE + n_test):
-        layout = Layout(env, seed)
+        layout = ExactLayout(env, seed)
         with torch.no_grad():
             logp = torch.log_softmax(net(torch.from_numpy(observations(env, layout, view))), 1).numpy()
         greedy = logp.argmax(1)
         optimal += int((layout.optimal[np.arange(len(greedy)), np.minimum(greedy, 2)] & (greedy < 3)).sum())
         states += len(greedy)
-        s, taken = layout.start, {}
-        for _ in range(env.max_steps):
-            a = int(np.argmax(logp[s] - beta * np.array([taken.get((s, b), 0) for b in range(logp.shape[1])])))
-            taken[(s, a)] = taken.get((s, a), 0) + 1
-            if a >= 3:  # pickup, drop, toggle, done: nothing changes in FourRooms
-                continue
-            if layout.next[s, a] < 0:
-                wins += 1
-                break
-            s = int(layout.next[s, a])
-    return wins / n_test, optimal / states
+        for k, beta in enumerate(betas):
+            wins[k] += episode(layout, logp, beta, env.max_steps)
+    return [w / n_test for w in wins], optimal / states
 
 
 def main() -> None:
@@ -131,14 +140,14 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     env = MiniGridRestorable("MiniGrid-FourRooms-v0")
-    check_moves(env, Layout(env, 0), np.random.default_rng(args.seed))
+    check_moves(env, ExactLayout(env, 0), np.random.default_rng(args.seed))
     print(f"loss: {args.loss}")
     print("| view | layouts | states | updates | test success (greedy) | with the episode's action counts | "
           "optimal-action share | s |\n|---|---|---|---|---|---|---|---|", flush=True)
     for view in args.view:
         for n_layouts in args.layouts:
             t0 = time.time()
-            layouts = [Layout(env, seed) for seed in range(n_layouts)]
+            layouts = [ExactLayout(env, seed) for seed in range(n_layouts)]
             x = torch.from_numpy(np.concatenate([observations(env, lay, view) for lay in layouts]))
             labels = np.concatenate([lay.optimal for lay in layouts]).astype(np.float32)
             y = np.zeros((len(labels), env.n_actions), np.float32)
@@ -158,8 +167,7 @@ def main() -> None:
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-            greedy, share = score(net, env, view, 0.0, args.test_layouts)
-            counted, _ = score(net, env, view, 1.0, args.test_layouts)
+            (greedy, counted), share = score(net, env, view, (0.0, 1.0), args.test_layouts)
             print(f"| {view} | {n_layouts} | {len(x):,} | {args.updates:,} | {greedy:.2f} | {counted:.2f} | "
                   f"{share:.2f} | {time.time() - t0:.0f} |", flush=True)
 
