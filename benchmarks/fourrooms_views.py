@@ -1,12 +1,12 @@
 """Can a network act in FourRooms layouts it never saw, given perfect labels? (docs/learning.md item 12)
 
 For L layouts (reset seeds 0..L-1) every reachable state (cell x direction) gets its exact optimal actions by value
-iteration over the layout's own moves (left, right, forward); a [256, 256] MLP is trained by cross-entropy on them
+iteration over the layout's moves (left, right, forward, by the adapter's own `step_many`); a [256, 256] MLP is trained by cross-entropy on them
 (behaviour cloning of the exact policy), then acts greedily from the start of 100 unseen layouts (the evaluator's
 test seeds, 1,000,000 + i), 100 steps each. Two inputs: the adapter's observation (`planes`: wall, goal and agent
 planes of the whole grid and the direction one-hot, what every arm sees) and an egocentric view (`ego`: the wall and
 goal planes re-centred on the agent and turned so that it faces one way). A second score adds the agent's own
-history (each (state, action) the episode already took costs 1 logit), no model of the env. This is the best a
+history (each (state, action) the episode already took costs 1 logit), no model of the env. It indicates what a
 learner on a forest that exhausts L layouts could get from those labels.
 
     python benchmarks/fourrooms_views.py --view planes ego --layouts 16 64 --updates 6000
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rrt_ray.envs.minigrid import DIR_VEC, MiniGridRestorable
+from rrt_ray.envs.minigrid import MiniGridRestorable
 
 TEST_SEED_BASE = 1_000_000  # the evaluator's test seeds
 GAMMA = 0.99
@@ -39,11 +39,12 @@ class ExactLayout:
         self.keys = [(x, y, d) for (x, y) in free for d in range(4)]
         self.index = {k: i for i, k in enumerate(self.keys)}
         n = len(self.keys)
-        self.next = np.zeros((n, 3), np.int64)
-        for (x, y, d), i in self.index.items():
-            self.next[i, 0], self.next[i, 1] = self.index[(x, y, (d - 1) % 4)], self.index[(x, y, (d + 1) % 4)]
-            fx, fy = x + DIR_VEC[d][0], y + DIR_VEC[d][1]
-            self.next[i, 2] = -1 if (fx, fy) == lay.goal else (i if lay.wall[fx, fy] else self.index[(fx, fy, d)])
+        self.states = np.array([(seed, x, y, d) for (x, y, d) in self.keys], np.float64)
+        # the moves are the adapter's own (MiniGrid's step, vectorised): left, right, forward from every state
+        moved = env.step_many(np.repeat(self.states, 3, axis=0), np.zeros(3 * n, np.int64), np.tile(np.arange(3), n))
+        self.next = np.array([self.index.get(tuple(int(v) for v in row[1:4]), -1) for row in moved.state]
+                             ).reshape(n, 3)
+        self.next[moved.terminated.reshape(n, 3)] = -1  # into the goal
         to_go = np.full(n + 1, np.inf)
         to_go[n] = 0.0  # index n: the goal
         nxt = np.where(self.next < 0, n, self.next)
@@ -60,19 +61,9 @@ class ExactLayout:
         self.start = self.index[tuple(int(v) for v in lay.start[1:4])]
 
 
-def check_moves(env: MiniGridRestorable, layout: ExactLayout, rng: np.random.Generator, n: int = 200) -> None:
-    """The moves above are MiniGrid's own (compared with the adapter's step_from on random (state, action)), and the
-    labels lead to the goal."""
-    for i in rng.integers(len(layout.keys), size=n):
-        a = int(rng.integers(3))
-        x, y, d = layout.keys[i]
-        res = env.step_from(np.array([layout.seed, x, y, d], np.float64), 0, a)
-        j = layout.next[i, a]
-        if j < 0:
-            assert res.terminated, (layout.keys[i], a)
-        else:
-            assert not res.terminated and tuple(int(v) for v in res.state[1:4]) == layout.keys[j], (layout.keys[i], a)
-    s = layout.start  # and the labels are a policy: their first optimal action walks from the start into the goal
+def check_labels(layout: ExactLayout) -> None:
+    """The labels are a policy: their first optimal action walks from the start into the goal."""
+    s = layout.start
     for _ in range(len(layout.keys)):
         s = int(layout.next[s, int(np.argmax(layout.optimal[s]))])
         if s < 0:
@@ -91,8 +82,7 @@ def ego_view(layout: ExactLayout, x: int, y: int, d: int, radius: int) -> np.nda
 def observations(env: MiniGridRestorable, layout: ExactLayout, view: str) -> np.ndarray:
     if view == "ego":
         return np.stack([ego_view(layout, x, y, d, env.width - 1) for (x, y, d) in layout.keys]).astype(np.float32)
-    return np.stack([env.observe(np.array([layout.seed, x, y, d], np.float64)) for (x, y, d) in layout.keys]
-                    ).astype(np.float32)
+    return env.observe_many(layout.states).astype(np.float32)
 
 
 def episode(layout: ExactLayout, logp: np.ndarray, beta: float, max_steps: int) -> bool:
@@ -140,7 +130,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     env = MiniGridRestorable("MiniGrid-FourRooms-v0")
-    check_moves(env, ExactLayout(env, 0), np.random.default_rng(args.seed))
+    check_labels(ExactLayout(env, 0))
     print(f"loss: {args.loss}")
     print("| view | layouts | states | updates | test success (greedy) | with the episode's action counts | "
           "optimal-action share | s |\n|---|---|---|---|---|---|---|---|", flush=True)

@@ -118,8 +118,8 @@ def test_ideal_pool_benchmark_runs(tmp_path):
 
 
 def test_fourrooms_views_benchmark_runs():
-    """benchmarks/fourrooms_views.py at a tiny size: its move model agrees with the adapter's step_from and its labels
-    reach the goal (both checked before training), then one row per view with rates in [0, 1]."""
+    """benchmarks/fourrooms_views.py at a tiny size: its labels reach the goal (checked before training), then one
+    row per view with rates in [0, 1]."""
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/fourrooms_views.py"), "--layouts", "1",
                            "--updates", "5", "--batch", "64", "--test-layouts", "2"],
                           capture_output=True, text=True, timeout=300)
