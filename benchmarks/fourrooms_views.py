@@ -5,7 +5,8 @@ iteration over the layout's moves (left, right, forward, by the adapter's own `s
 (behaviour cloning of the exact policy), then acts greedily from the start of 100 unseen layouts (the evaluator's
 test seeds, 1,000,000 + i), 100 steps each. Two inputs: the adapter's observation (`planes`: wall, goal and agent
 planes of the whole grid and the direction one-hot, what every arm sees) and an egocentric view (`ego`: the wall and
-goal planes re-centred on the agent and turned so that it faces one way). A second score adds the agent's own
+goal planes re-centred on the agent and turned so that it faces one way: `network.input_features: egocentric`).
+A second score adds the agent's own
 history (each (state, action) the episode already took costs 1 logit), no model of the env. It indicates what a
 learner on a forest that exhausts L layouts could get from those labels.
 
@@ -22,6 +23,7 @@ import torch
 from torch import nn
 
 from rrt_ray.envs.minigrid import MiniGridRestorable
+from rrt_ray.learner.egocentric import egocentric
 
 TEST_SEED_BASE = 1_000_000  # the evaluator's test seeds
 GAMMA = 0.99
@@ -71,18 +73,9 @@ def check_labels(layout: ExactLayout) -> None:
     raise AssertionError(f"layout {layout.seed}: the optimal actions never reach the goal")
 
 
-def ego_view(layout: ExactLayout, x: int, y: int, d: int, radius: int) -> np.ndarray:
-    wall = np.pad(layout.lay.wall.astype(np.float32), radius, constant_values=1.0)
-    goal = np.zeros_like(wall)
-    goal[layout.lay.goal[0] + radius, layout.lay.goal[1] + radius] = 1.0
-    window = np.stack([wall, goal])[:, x:x + 2 * radius + 1, y:y + 2 * radius + 1]  # the agent at the centre
-    return np.rot90(window, k=-d, axes=(1, 2)).reshape(-1)  # facing the same way whatever d is
-
-
 def observations(env: MiniGridRestorable, layout: ExactLayout, view: str) -> np.ndarray:
-    if view == "ego":
-        return np.stack([ego_view(layout, x, y, d, env.width - 1) for (x, y, d) in layout.keys]).astype(np.float32)
-    return env.observe_many(layout.states).astype(np.float32)
+    planes = env.observe_many(layout.states).astype(np.float32)
+    return egocentric(planes, env.grid_spec) if view == "ego" else planes
 
 
 def episode(layout: ExactLayout, logp: np.ndarray, beta: float, max_steps: int) -> bool:

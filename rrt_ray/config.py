@@ -87,9 +87,11 @@ class NetworkConfig(_Section):
     input_norm: Literal["none", "obs_bounds"] = "none"
     """obs_bounds: scale each observation dimension the env's observation space bounds onto [-1, 1] inside the
     network (unbounded dimensions pass unscaled); none = raw observations (the paper)"""
-    input_features: Literal["none", "fourier"] = "none"
+    input_features: Literal["none", "fourier", "egocentric"] = "none"
     """fourier: fixed random Fourier features [sin(Bx), cos(Bx)] of the (scaled) input before the MLP, for
-    low-dimensional states with sharp structure (walls, doorways); our arms only (not the RLlib arms)"""
+    low-dimensional states with sharp structure (walls, doorways); egocentric: a grid observation's planes
+    re-centred on the agent and turned to face one way, unscaled (MiniGrid; acting in unseen layouts,
+    docs/learning.md item 12); our arms only (not the RLlib arms)"""
     fourier_features: int = Field(default=256, ge=1)
     """rows of B for input_features fourier (the MLP then sees twice as many inputs)"""
     fourier_scale: float = Field(default=10.0, gt=0)
@@ -471,6 +473,9 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.network.input_features != "none" and rllib:
         raise ConfigError(f"network.input_features={cfg.network.input_features!r}: our arms only; RLlib's MLP has no "
                           f"such layer (drop {', '.join(rllib)} from run.arms)")
+    if cfg.network.input_features == "egocentric" and not spec.grid_observation:
+        raise ConfigError(f"network.input_features='egocentric': {cfg.env.id} has no grid observation to centre on "
+                          f"its agent (allowed for the MiniGrid ids; else 'none' or 'fourier')")
     graph = cfg.learner.target in ("graph", "td_graph_bound")  # their bound may come from the pool's rewards
     if cfg.eval.forest_policy and not graph:
         raise ConfigError(f"eval.forest_policy=True: the forest policy acts by graph values; needs learner.target "

@@ -66,6 +66,7 @@ class Context:
         self.spec = get_spec(cfg.env.id)
         probe = make_env(cfg.env)
         self.obs_dim, self.n_actions = probe.obs_dim, probe.n_actions
+        self.grid_spec = getattr(probe, "grid_spec", None)  # network.input_features egocentric
         self.max_episode_steps = probe.max_episode_steps
         space = probe.env.observation_space
         self.obs_bounds = (np.asarray(space.low, np.float64).reshape(-1), np.asarray(space.high, np.float64).reshape(-1))
@@ -85,7 +86,8 @@ class Context:
     def new_learner(self, value_target: str | None = None, updates: int | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
                           learner_cfg=self.cfg.learner, seed=self.seeds.learner_init, q_bounds=self.q_bounds,
-                          value_target=value_target, input_bounds=self.obs_bounds, total_updates=updates)
+                          value_target=value_target, input_bounds=self.obs_bounds, total_updates=updates,
+                          grid_spec=self.grid_spec)
 
     def bar(self, total: int, desc: str):
         from tqdm.auto import tqdm

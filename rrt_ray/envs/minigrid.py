@@ -31,7 +31,7 @@ from minigrid.core.constants import IDX_TO_COLOR, OBJECT_TO_IDX
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import Key
 
-from rrt_ray.envs.protocol import BatchStep, GymnasiumRestorable, StepResult
+from rrt_ray.envs.protocol import BatchStep, GymnasiumRestorable, StepResult, grid_spec
 from rrt_ray.envs.registry import EnvSpec, register
 from rrt_ray.errors import ConfigError
 
@@ -89,6 +89,9 @@ class MiniGridRestorable(GymnasiumRestorable):
         self.n_actions = int(self.env.action_space.n)
         self.channels = 7 if self.keyed else 3
         self.obs_dim = (w - 2) * (h - 2) * self.channels + 4 + int(self.keyed)
+        # network.input_features egocentric: every channel but the agent's, centred on it (carrying stays as is)
+        self.grid_spec = grid_spec(self.channels, w - 2, h - 2, agent=self.channels - 1, wall=0,
+                                   extras=int(self.keyed), view=list(range(self.channels - 1)))
         # Context reads the observation bounds off env.observation_space (network.input_norm: obs_bounds)
         self.env.observation_space = gym.spaces.Box(0.0, 1.0, shape=(self.obs_dim,), dtype=np.float32)
         self._layouts: dict[int, Layout] = {}
@@ -309,4 +312,4 @@ def _factory(env_id: str):
 
 for _id, _solved in SOLVED.items():
     register(EnvSpec(_id, _factory(_id), 8 if "DoorKey" in _id else 4, _solved, True, deterministic=True,
-                     reward_range=(0.0, 1.0), layouts=True))
+                     reward_range=(0.0, 1.0), layouts=True, grid_observation=True))

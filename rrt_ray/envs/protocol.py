@@ -76,6 +76,17 @@ class BatchedEnv(Protocol):
         """`step_from` for each row of `states` (B, state_dim), equal to it row by row."""
 
 
+def grid_spec(channels: int, width: int, height: int, agent: int, wall: int, extras: int,
+              view: list[int]) -> np.ndarray:
+    """A grid observation's layout, as a grid env gives it (`grid_spec`; network.input_features egocentric reads
+    it): `channels` 0/1 planes over width x height cells, flattened [channel, x, y], then the direction one-hot
+    (4), then `extras` values; `agent` is the agent's plane, `wall` the plane read beyond the grid, `view` the
+    planes the view shows. As an array: [channels, W, H, agent, wall, extras, *view]."""
+    if width != height:
+        raise ValueError(f"grid observation: the grid must be square (got {width} x {height}): the view turns it")
+    return np.array([channels, width, height, agent, wall, extras, *view], np.int64)
+
+
 def gymnasium_spec(name: str, shown: str | None = None):
     """Gymnasium's registration of `name` (an id without a module part), with its time limit;
     a one-line ConfigError naming `shown` (the configured env.id) and what is missing otherwise."""

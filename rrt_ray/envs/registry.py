@@ -38,6 +38,9 @@ class EnvSpec:
     layouts: bool = False
     """each reset seed draws its own layout (walls, objects: MiniGrid), so a policy must generalise across layouts
     and run.env_steps spreads the forest's roots over many of them (config.ROOT_STEPS)"""
+    grid_observation: bool = False
+    """the observation is 0/1 planes over a square grid with the agent's own plane and a direction one-hot (the env
+    gives its layout as `grid_spec`): network.input_features egocentric can view it"""
 
 
 _REGISTRY: dict[str, EnvSpec] = {}

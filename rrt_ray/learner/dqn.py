@@ -68,11 +68,13 @@ def divergence(update: int, values: dict[str, float], limit: float | None) -> Di
 class DQNLearner:
     def __init__(self, *, obs_dim: int, n_actions: int, network_cfg, learner_cfg, seed: int,
                  q_bounds: tuple[float, float] | None = None, value_target: str | None = None,
-                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None, total_updates: int | None = None):
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None, total_updates: int | None = None,
+                 grid_spec: np.ndarray | None = None):
         """q_bounds: (lowest, highest) return the rewards allow, if known; tracked, and clips targets
         when learner.clip_targets is on. value_target: overrides learner.target (circular buffers: td).
         input_bounds: the observation space's (low, high), used when network.input_norm is obs_bounds.
-        total_updates: what learner.lr_final's schedule spans (default learner.updates; the guide has its own)."""
+        total_updates: what learner.lr_final's schedule spans (default learner.updates; the guide has its own).
+        grid_spec: the env's grid observation layout, for network.input_features egocentric."""
         torch.manual_seed(seed)
         self.cfg = learner_cfg
         self.total_updates = total_updates or learner_cfg.updates
@@ -83,8 +85,13 @@ class DQNLearner:
             raise ValueError("network.input_norm=obs_bounds needs the observation space's bounds")
         fourier = (network_cfg.fourier_features if network_cfg.input_features == "fourier" else 0,
                    network_cfg.fourier_scale)
-        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier)
-        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier)
+        view = grid_spec if network_cfg.input_features == "egocentric" else None
+        if network_cfg.input_features == "egocentric" and view is None:
+            raise ValueError("network.input_features=egocentric needs the env's grid_spec")
+        self.q = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier,
+                          ego_spec=view)
+        self.target = QNetwork(obs_dim, n_actions, list(network_cfg.hidden), network_cfg.activation, bounds, *fourier,
+                               ego_spec=view)
         self.target.load_state_dict(self.q.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=learner_cfg.lr)

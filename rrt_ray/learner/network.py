@@ -6,6 +6,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rrt_ray.learner import egocentric as ego
 from rrt_ray.learner.numpy_q import Weights
 
 
@@ -25,11 +26,23 @@ class QNetwork(nn.Module):
 
     def __init__(self, obs_dim: int, n_actions: int, hidden: list[int], activation: str = "relu",
                  input_bounds: tuple[np.ndarray, np.ndarray] | None = None, fourier_features: int = 0,
-                 fourier_scale: float = 10.0):
+                 fourier_scale: float = 10.0, ego_spec: np.ndarray | None = None):
         """fourier_features F > 0: the (scaled) input first goes through fixed random Fourier features
         [sin(Bx), cos(Bx)], B ~ N(0, scale^2) (F, obs_dim), drawn from torch's generator; a smooth MLP on a
-        low-dimensional state cannot draw sharp edges (doorways, walls) otherwise."""
+        low-dimensional state cannot draw sharp edges (doorways, walls) otherwise. ego_spec: the grid
+        observation's layout (`egocentric.grid_spec`); the MLP then sees the egocentric view of its 0/1 cells,
+        unscaled (input_bounds is not used)."""
         super().__init__()
+        self.ego = ego_spec is not None
+        if self.ego:
+            if fourier_features:
+                raise ValueError("egocentric input: no Fourier features on top of it")
+            input_bounds = None
+            spec = np.asarray(ego_spec, np.int64)
+            self.register_buffer(ego.SPEC_KEY, torch.as_tensor(spec))  # persistent: the weights carry the view
+            agent, direction = ego.locate(spec)
+            self.ego_agent, self.ego_dir = agent, direction
+            self.register_buffer("ego_table", torch.as_tensor(ego.table(spec)), persistent=False)
         offset, scale = input_affine(*input_bounds, obs_dim) if input_bounds is not None else (
             np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32))
         self.register_buffer("input_offset", torch.as_tensor(offset), persistent=False)
@@ -37,7 +50,7 @@ class QNetwork(nn.Module):
         self.scaled = input_bounds is not None
         act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
         layers: list[nn.Module] = []
-        width = obs_dim
+        width = ego.view_dim(ego_spec) if self.ego else obs_dim
         self.fourier = fourier_features > 0
         if self.fourier:  # persistent: the target network copies it with the weights
             self.register_buffer("features", torch.randn(fourier_features, obs_dim) * fourier_scale)
@@ -50,6 +63,11 @@ class QNetwork(nn.Module):
         self.activation = activation
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.ego:
+            idx = self.ego_table[obs[:, self.ego_agent].argmax(dim=1) * 4 + obs[:, self.ego_dir].argmax(dim=1)]
+            pad = obs.new_zeros(len(obs), 2)
+            pad[:, 1] = 1.0
+            obs = torch.cat([obs, pad], dim=1).gather(1, idx)
         if self.scaled:
             obs = (obs - self.input_offset) * self.input_scale
         if self.fourier:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rrt_ray.learner.egocentric import SPEC_KEY, egocentric
+
 Weights = dict[str, np.ndarray]
 
 
@@ -20,6 +22,7 @@ class NumpyQ:
     def __init__(self, weights: Weights, activation: str | tuple[str, ...] = "relu"):
         linear = sorted({k.rsplit(".", 1)[0] for k in weights if k.startswith("net.")}, key=lambda k: int(k.split(".")[1]))
         self.features = None
+        self.ego_spec = np.asarray(weights[SPEC_KEY], np.int64) if SPEC_KEY in weights else None
         if "features.weight" in weights:
             self.features = (np.ascontiguousarray(weights["features.weight"].T, np.float32),
                              np.asarray(weights["features.bias"], np.float32))
@@ -37,6 +40,8 @@ class NumpyQ:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, np.float32)
+        if self.ego_spec is not None:
+            x = egocentric(x, self.ego_spec)
         if self.features is not None:
             h = x @ self.features[0] + self.features[1]
             x = np.concatenate([np.sin(h), np.cos(h)], axis=1)
