@@ -123,7 +123,8 @@ class Context:
         vertices, q = graph.forest_values()
         radius = graph.lookup_radius() if self.cfg.eval.forest_radius is None else self.cfg.eval.forest_radius
         policy = ForestQ(vertices, q, NumpyQ(learner.get_weights()[1], self.cfg.network.activation),
-                         radius=radius, floor=graph.low, memory=self.cfg.eval.forest_memory)
+                         radius=radius, floor=graph.low, memory=self.cfg.eval.forest_memory,
+                         repeat_cost=self.cfg.learner.margin if self.cfg.learner.margin_weight > 0 else 0.0)
         seen = {**(metrics or {}), "graph/forest_vertices": float(vertices.n_vertices),
                 "graph/forest_radius": radius}
         return self.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy)

@@ -109,12 +109,15 @@ class DQNLearner:
         terminated = torch.as_tensor(batch["terminated"])
         cfg = self.cfg
         with torch.no_grad():
-            next_q_target = self.target(next_obs)
-            next_q_online = self.q(next_obs) if cfg.double_q else None
-            y = td_targets(reward, terminated, next_q_target, cfg.gamma, next_q_online)
             graph_target = batch.get("graph_target")
-            y = value_targets(y, None if graph_target is None else torch.as_tensor(graph_target, dtype=y.dtype),
-                              self.value_target)
+            graph_target = None if graph_target is None else torch.as_tensor(graph_target, dtype=reward.dtype)
+            if self.value_target == "graph" and graph_target is not None:
+                y = graph_target  # no TD term: the next states' forward passes would go unused
+            else:
+                next_q_target = self.target(next_obs)
+                next_q_online = self.q(next_obs) if cfg.double_q else None
+                y = td_targets(reward, terminated, next_q_target, cfg.gamma, next_q_online)
+                y = value_targets(y, graph_target, self.value_target)
             if cfg.clip_targets and self.q_bounds is not None:
                 y = y.clamp(*self.q_bounds)
         q_all = self.q(obs)

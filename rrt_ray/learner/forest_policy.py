@@ -8,7 +8,10 @@ nothing: its neighbour does); elsewhere the network's Q (it generalises where th
 
 With `memory`, each episode also learns from its own steps (`EpisodeMemory`, LRTA*): an observation that is not
 a vertex borrows its nearest vertex's Q, and where that vertex's best action does not do from here what it does
-there (a wall between them), a stateless policy would repeat it for the rest of the episode.
+there (a wall between them), a stateless policy would repeat it for the rest of the episode. With a `repeat_cost`
+(learner.margin where the large-margin loss is on), every (observation, action) the episode already took also
+costs that much per time: where the network ranks actions by a margin rather than by their values (a layout the
+forest never grew in), LRTA*'s discount alone takes dozens of repeats to leave a loop.
 """
 
 from __future__ import annotations
@@ -22,20 +25,24 @@ from rrt_ray.learner.graph_values import ForestGraph
 
 class ForestQ:
     def __init__(self, graph: ForestGraph, q_table: np.ndarray, network: Callable[[np.ndarray], np.ndarray] | None,
-                 radius: float | None = None, floor: float | None = None, memory: bool = False):
+                 radius: float | None = None, floor: float | None = None, memory: bool = False,
+                 repeat_cost: float = 0.0):
         """floor: the lower bound the values were filled with; a vertex whose every action sits at it knows
-        no path anywhere better, and there the network acts instead. memory: act through an EpisodeMemory."""
+        no path anywhere better, and there the network acts instead. memory: act through an EpisodeMemory,
+        which charges repeat_cost for each time an episode takes an (observation, action) again."""
         self._setup(low=graph.low, span=graph.span, resolution=graph.resolution, vertex_obs=graph.vertex_obs,
                     keys=_vertex_keys(graph), q_table=q_table, network=network,
                     radius=(graph.resolution if graph.resolution > 0 else 0.0) if radius is None else float(radius),
-                    floor=floor, gamma=graph.gamma if memory else None)
+                    floor=floor, gamma=graph.gamma if memory else None, repeat_cost=repeat_cost)
 
-    def _setup(self, *, low, span, resolution, vertex_obs, keys, q_table, network, radius, floor, gamma):
+    def _setup(self, *, low, span, resolution, vertex_obs, keys, q_table, network, radius, floor, gamma,
+               repeat_cost=0.0):
         self.low, self.span, self.resolution = np.asarray(low, np.float64), np.asarray(span, np.float64), float(resolution)
         self.vertex_obs, self.vertex_keys = np.asarray(vertex_obs, np.float32), np.asarray(keys)
         self.q_table, self.network, self.radius = np.asarray(q_table, np.float32), network, float(radius)
         self.floor = None if floor is None else float(floor)
         self.gamma = None if gamma is None else float(gamma)  # set: episodes act through an EpisodeMemory
+        self.repeat_cost = float(repeat_cost)
         self._lookup = {k.tobytes(): i for i, k in enumerate(self.vertex_keys)}
         best = self.q_table.max(axis=1) if len(self.q_table) else np.zeros(0, np.float32)
         self.knows = (best > self.floor + 1e-6 * max(1.0, abs(self.floor))) if (
@@ -78,7 +85,7 @@ class ForestQ:
 
     def episodes(self, n: int) -> "EpisodeMemory | None":
         """What the evaluator acts through for n episodes in lockstep (None: this policy alone, stateless)."""
-        return EpisodeMemory(self, n, self.gamma) if self.gamma is not None else None
+        return EpisodeMemory(self, n, self.gamma, self.repeat_cost) if self.gamma is not None else None
 
     # -- a policy file's arrays ------------------------------------------------------------------
     def arrays(self) -> dict[str, np.ndarray]:
@@ -86,17 +93,20 @@ class ForestQ:
                 "forest.vertex_keys": self.vertex_keys, "forest.q_table": self.q_table,
                 "forest.scalars": np.array([self.resolution, self.radius,
                                             np.nan if self.floor is None else self.floor,
-                                            np.nan if self.gamma is None else self.gamma], np.float64)}
+                                            np.nan if self.gamma is None else self.gamma, self.repeat_cost],
+                                           np.float64)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], network) -> "ForestQ":
         self = cls.__new__(cls)
         scalars = [float(x) for x in arrays["forest.scalars"]]
-        resolution, radius, floor, gamma = scalars + [np.nan] * (4 - len(scalars))  # older files: no memory
+        # older files: no memory (3 scalars), no repeat cost (4)
+        resolution, radius, floor, gamma, repeat_cost = scalars + [np.nan, 0.0][len(scalars) - 3:]
         self._setup(low=arrays["forest.low"], span=arrays["forest.span"], resolution=resolution,
                     vertex_obs=arrays["forest.vertex_obs"], keys=arrays["forest.vertex_keys"],
                     q_table=arrays["forest.q_table"], network=network, radius=radius,
-                    floor=None if np.isnan(floor) else floor, gamma=None if np.isnan(gamma) else gamma)
+                    floor=None if np.isnan(floor) else floor, gamma=None if np.isnan(gamma) else gamma,
+                    repeat_cost=repeat_cost)
         return self
 
 
@@ -113,12 +123,14 @@ class EpisodeMemory:
     its reward plus gamma * h of where it led, any other what the forest says; h(here) becomes the best of those.
     So an action that did nothing (walked into a wall the nearest vertex does not have) loses value on every
     repeat until another action is worth more, and a region that leads nowhere is left. In an env whose states
-    never repeat (the continuous paper envs) it acts exactly as the forest policy alone."""
+    never repeat (the continuous paper envs) it acts exactly as the forest policy alone. With repeat_cost c, an
+    action is also charged c for every time the episode took it from here (h stays the uncharged best)."""
 
-    def __init__(self, policy: ForestQ, n: int, gamma: float):
-        self.policy, self.gamma = policy, gamma
+    def __init__(self, policy: ForestQ, n: int, gamma: float, repeat_cost: float = 0.0):
+        self.policy, self.gamma, self.repeat_cost = policy, gamma, float(repeat_cost)
         self.h: list[dict[bytes, float]] = [{} for _ in range(n)]
         self.steps: list[dict[tuple[bytes, int], tuple[float, bytes, bool]]] = [{} for _ in range(n)]
+        self.taken: list[dict[tuple[bytes, int], int]] = [{} for _ in range(n)]
         self._last: dict[int, bytes] = {}
 
     def __call__(self, rows: np.ndarray, obs: np.ndarray) -> np.ndarray:
@@ -133,6 +145,9 @@ class EpisodeMemory:
                     q[j, a] = reward + (0.0 if terminated else self.gamma * h[there])
             h[here] = float(q[j].max())
             self._last[row] = here
+            if self.repeat_cost:
+                taken = self.taken[row]
+                q[j] -= self.repeat_cost * np.array([taken.get((here, a), 0) for a in range(q.shape[1])])
         return q
 
     def observe(self, rows: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
@@ -141,6 +156,8 @@ class EpisodeMemory:
         for row, a, r, o, t in zip(rows.tolist(), actions.tolist(), rewards.tolist(),
                                    np.asarray(next_obs, np.float64), terminated.tolist()):
             self.steps[row][(self._last[row], int(a))] = (float(r), o.tobytes(), bool(t))
+            key = (self._last[row], int(a))
+            self.taken[row][key] = self.taken[row].get(key, 0) + 1
 
 
 def _vertex_keys(graph: ForestGraph) -> np.ndarray:

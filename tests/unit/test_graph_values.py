@@ -200,6 +200,27 @@ def test_an_episode_memory_leaves_a_borrowed_action_that_does_nothing_and_a_stat
     assert greedy_episodes(_OffLattice(), again, [0])[0].tolist() == [-5.0]  # the policy file keeps the memory
 
 
+def test_a_repeat_cost_leaves_a_margin_ranked_action_that_does_nothing_where_lrta_alone_keeps_it():
+    """Where the values rank actions by a margin (99 here) rather than by what they are worth, LRTA*'s discount
+    never brings the useless action below the other; charging the margin per repeat leaves it at once."""
+    from rrt_ray.evaluation.evaluate import greedy_episodes
+    from rrt_ray.learner.forest_policy import ForestQ
+
+    g = ForestGraph(edges([(0.0, 1, -1, 1.0, 1, 0), (0.0, 0, -1, 0.0, 0, 0)]), n_actions=2, gamma=G, resolution=0)
+    q_table = np.zeros((g.n_vertices, 2), np.float32)
+    q_table[g.vertex_of(np.array([[0.0]], np.float32))[0]] = [-100.0, -1.0]
+    lrta = ForestQ(g, q_table, network=None, radius=0.5, memory=True)
+    assert greedy_episodes(_OffLattice(), lrta, [0])[0].tolist() == [-20.0]  # h -> -10, never below -100
+    charged = ForestQ(g, q_table, network=None, radius=0.5, memory=True, repeat_cost=99.0)
+    # 0.1 -a1-> 0.1 (nothing), then a1 costs -1.9 - 99 < -100: a0 onto the vertex, a1 into the goal
+    returns, _, ended = greedy_episodes(_OffLattice(), charged, [0, 1])
+    assert returns.tolist() == [-3.0, -3.0] and ended.all()
+    again = ForestQ.from_arrays(charged.arrays(), network=None)
+    assert again.repeat_cost == 99.0 and greedy_episodes(_OffLattice(), again, [0])[0].tolist() == [-3.0]
+    older = {**charged.arrays(), "forest.scalars": charged.arrays()["forest.scalars"][:4]}  # a file from before
+    assert ForestQ.from_arrays(older, network=None).repeat_cost == 0.0
+
+
 def test_no_goal_paths_where_termination_is_failure():
     """max_path 0 (CartPole: the episode terminates when the pole falls): a vertex whose greedy edge terminates is
     no goal path, so the margin loss gets none; with a time limit (termination = success) it is one."""
