@@ -41,11 +41,16 @@ def value_targets(td: torch.Tensor, graph_target: torch.Tensor | None, mode: str
     return torch.maximum(td, graph_target)  # td_graph_bound: a real return is a lower bound
 
 
-def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float) -> torch.Tensor:
-    """DQfD's large-margin loss: max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E); zero once a_E leads by margin."""
-    bonus = torch.full_like(q_all, margin)
-    bonus.scatter_(1, expert_action[:, None], 0.0)
-    return ((q_all + bonus).max(dim=1).values - q_all.gather(1, expert_action[:, None]).squeeze(1)).mean()
+def margin_loss(q_all: torch.Tensor, expert_action: torch.Tensor, margin: float,
+                expert_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """DQfD's large-margin loss: max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E); zero once a_E leads by margin.
+    expert_mask (n, A): every action the expert rates equally best (the graph's ties, a_E among them); then
+    max_a [Q(s, a) + margin * (a not expert)] - max over the expert actions of Q(s, a), so no tie is pushed apart."""
+    if expert_mask is None:
+        expert_mask = torch.zeros_like(q_all, dtype=torch.bool).scatter_(1, expert_action[:, None], True)
+    bonus = torch.where(expert_mask, 0.0, margin)
+    best_expert = torch.where(expert_mask, q_all, -torch.inf).max(dim=1).values
+    return ((q_all + bonus).max(dim=1).values - best_expert).mean()
 
 
 def learning_rate(cfg, update: int, total: int) -> float:
@@ -126,8 +131,9 @@ class DQNLearner:
         loss = td_loss
         if cfg.margin_weight > 0 and len(batch.get("expert_obs", ())):
             expert_q = self.q(torch.as_tensor(batch["expert_obs"]))
+            mask = batch.get("expert_mask")
             loss = loss + cfg.margin_weight * margin_loss(expert_q, torch.as_tensor(batch["expert_action"]).long(),
-                                                          cfg.margin)
+                                                          cfg.margin, None if mask is None else torch.as_tensor(mask))
         q_detached = q_all.detach()
         q_max, q_min = q_detached.max().item(), q_detached.min().item()
         # checked before the step: with on_divergence stop, the weights stay those of the last sound update

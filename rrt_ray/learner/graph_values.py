@@ -126,6 +126,13 @@ class ForestGraph:
         """Each transition's value target r + gamma * (1 - terminated) * V(next vertex)."""
         return self.reward + self.gamma * self.alive * v[self.dst]
 
+    def best_actions(self, q: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+        """(len(vertices), A) bool: the tried actions whose value ties the vertex's best tried one (the goal paths'
+        expert actions: in a grid world two routes are often equally short)."""
+        q_tried = np.where(self.tried[vertices], q[vertices], -np.inf)
+        best = q_tried.max(axis=1, keepdims=True)
+        return self.tried[vertices] & (q_tried >= best - 1e-6 * np.maximum(1.0, np.abs(best)))
+
     def goal_edges(self, q: np.ndarray, max_len: int) -> np.ndarray:
         """The greedy edge (tried actions only) of every vertex whose greedy chain ends in a terminated edge
         within max_len steps: the forest's goal paths, as transition indices (where termination is success)."""
@@ -163,6 +170,7 @@ class GraphTargets:
         self.result: Backup | None = None
         self.targets: np.ndarray | None = None
         self.expert = np.zeros(0, np.int64)
+        self.expert_mask = np.zeros((0, learner.n_actions), bool)  # per goal-path edge: its vertex's best actions
         self._pessimistic: Backup | None = None
         self._radius: float | None = None
 
@@ -175,6 +183,7 @@ class GraphTargets:
         self.targets = self.graph.edge_targets(self.result.v).astype(np.float32)
         # a terminated edge is a goal only where termination is success: elsewhere it is a failure to avoid
         self.expert = self.graph.goal_edges(self.result.q, self.max_path) if self.max_path > 0 else self.expert
+        self.expert_mask = self.graph.best_actions(self.result.q, self.graph.src[self.expert])
 
     def at(self, index: np.ndarray, update: int) -> np.ndarray:
         if self.result is None or (self.refresh_every and update % self.refresh_every == 0):
@@ -205,9 +214,11 @@ class GraphTargets:
         return self.graph, self.pessimistic().q
 
     def expert_batch(self, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        pick = self.expert[rng.integers(len(self.expert), size=min(size, len(self.expert)))] if len(
-            self.expert) else self.expert
-        return {"expert_obs": self.data.obs[pick], "expert_action": self.data.action[pick]}
+        rows = rng.integers(len(self.expert), size=min(size, len(self.expert))) if len(self.expert) else \
+            np.zeros(0, np.int64)
+        pick = self.expert[rows]
+        return {"expert_obs": self.data.obs[pick], "expert_action": self.data.action[pick],
+                "expert_mask": self.expert_mask[rows]}
 
     def stats(self) -> dict[str, float]:
         r = self.result

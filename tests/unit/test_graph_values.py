@@ -111,6 +111,33 @@ def test_margin_loss_is_zero_once_the_expert_action_leads_by_the_margin():
     # row 0: max(1, 0 + .8, .5 + .8) - 1 = 0.3; row 1: max(0 + .8, .3, 0 + .8) - .3 = 0.5
     assert float(margin_loss(q, expert, 0.8)) == pytest.approx((0.3 + 0.5) / 2)
     assert float(margin_loss(torch.tensor([[2.0, 0.0]]), torch.tensor([0]), 0.8)) == 0.0
+    # two expert actions tie (two equally short routes): neither is pushed below the other, only the third down
+    q3 = torch.tensor([[1.0, 0.9, 0.5]])
+    both = torch.tensor([[True, True, False]])
+    assert float(margin_loss(q3, torch.tensor([1]), 0.8, both)) == pytest.approx(max(1.0, 0.9, 0.5 + 0.8) - 1.0)
+    assert float(margin_loss(q3, torch.tensor([1]), 0.8)) == pytest.approx(1.0 + 0.8 - 0.9)  # one label: 0 pushed
+    assert float(margin_loss(torch.tensor([[1.0, 0.9, 0.1]]), torch.tensor([1]), 0.8, both)) == 0.0
+
+
+def test_the_expert_actions_are_every_tried_action_that_ties_the_best():
+    """A vertex with two equally short routes to the goal has both as expert actions; an untried action that the
+    fill rates as high is none."""
+    from types import SimpleNamespace
+
+    from rrt_ray.config import LearnerConfig
+    from rrt_ray.learner.graph_values import GraphTargets
+
+    # 0 -a0-> 1 -a0-> goal and 0 -a1-> 2 -a0-> goal: from 0 both a0 and a1 take two steps; a2 is never tried
+    rows = [(0, 0, 0, 1, 0, 0), (0, 1, 0, 2, 0, 0), (1, 0, 1, 3, 1, 0), (2, 0, 1, 3, 1, 0)]
+    learner = SimpleNamespace(cfg=LearnerConfig(gamma=G, tree_leaf="lower_bound"), n_actions=3)
+    targets = GraphTargets(edges(rows), learner, low=0.0, max_path=10)
+    targets.refresh()
+    rng = np.random.default_rng(0)
+    batches = [targets.expert_batch(64, rng) for _ in range(20)]  # each draws min(64, 3 goal-path edges)
+    obs = np.concatenate([b["expert_obs"][:, 0] for b in batches])
+    mask = np.concatenate([b["expert_mask"] for b in batches])
+    assert (obs == 0).any() and (mask[obs == 0] == [True, True, False]).all()
+    assert (mask[obs != 0] == [True, False, False]).all()
 
 
 def test_the_forest_policy_acts_by_graph_values_where_it_has_the_state_and_by_the_network_elsewhere():
