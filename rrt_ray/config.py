@@ -140,9 +140,11 @@ class LearnerConfig(_Section):
     margin_weight: float = Field(default=0.0, ge=0)
     """weight of a large-margin loss (DQfD) on the forest's goal paths: max_a [Q(s,a) + margin*(a != a_E)] -
     Q(s, a_E) for the graph-greedy action a_E of every state whose greedy chain reaches termination (goal envs;
-    needs a graph target); 0 = off"""
+    needs a graph target; every action tied with a_E counts as a_E); 0 = off. With learner.target graph and
+    network.input_features egocentric it is what acts in unseen FourRooms layouts (docs/learning.md item 14)"""
     margin: float = Field(default=0.8, gt=0)
-    """the margin of margin_weight's loss (DQfD: 0.8)"""
+    """the margin of margin_weight's loss (DQfD: 0.8); the forest policy's episode memory also charges it per
+    repeat of an (observation, action) (eval.forest_memory)"""
     tree_leaf: Literal["target_q", "lower_bound"] = "target_q"
     """graph targets at untried actions and unexpanded leaves: Q_target (recomputed as the target net copies), or
     the lowest return the rewards allow (computed once; every value is then a real, achievable lower bound)"""
@@ -265,7 +267,8 @@ class EvalConfig(_Section):
     forest_memory: bool = True
     """the forest policy also learns from each episode's own steps (LRTA*): a borrowed vertex's action that
     does nothing from here is not repeated (SparsePointMaze seeds 0 / 1, forest policy alone: success
-    1.00 / 0.99 with it, 0.68 / 0.47 without)"""
+    1.00 / 0.99 with it, 0.68 / 0.47 without); with learner.margin_weight > 0 each repeat of an (observation,
+    action) also costs learner.margin (a margin-ranked network's loop is left at once)"""
     paper_style_seed: int = 42
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 
