@@ -140,8 +140,11 @@ class LearnerConfig(_Section):
     margin_weight: float = Field(default=0.0, ge=0)
     """weight of a large-margin loss (DQfD) on the forest's goal paths: max_a [Q(s,a) + margin*(a != a_E)] -
     Q(s, a_E) for the graph-greedy action a_E of every state whose greedy chain reaches termination (goal envs;
-    needs a graph target; every action tied with a_E counts as a_E); 0 = off. With learner.target graph and
-    network.input_features egocentric it is what acts in unseen FourRooms layouts (docs/learning.md item 14)"""
+    needs a graph target); 0 = off. With learner.target graph and network.input_features egocentric it is what
+    acts in unseen FourRooms layouts (docs/learning.md item 14)"""
+    margin_ties: bool = False
+    """the margin loss takes every action the graph values equally best as a_E (a grid's equally short routes are
+    then not pushed apart); False = the one greedy action (the first of a tie), as best/grid was validated"""
     margin: float = Field(default=0.8, gt=0)
     """the margin of margin_weight's loss (DQfD: 0.8); the forest policy's episode memory also charges it per
     repeat of an (observation, action) (eval.forest_memory)"""

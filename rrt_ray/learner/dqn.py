@@ -131,7 +131,7 @@ class DQNLearner:
         loss = td_loss
         if cfg.margin_weight > 0 and len(batch.get("expert_obs", ())):
             expert_q = self.q(torch.as_tensor(batch["expert_obs"]))
-            mask = batch.get("expert_mask")
+            mask = batch.get("expert_mask") if cfg.margin_ties else None
             loss = loss + cfg.margin_weight * margin_loss(expert_q, torch.as_tensor(batch["expert_action"]).long(),
                                                           cfg.margin, None if mask is None else torch.as_tensor(mask))
         q_detached = q_all.detach()

@@ -253,6 +253,28 @@ def test_the_margin_loss_makes_the_expert_action_lead_only_when_it_is_on(weight)
         assert float(q[1] - q[0]) < 0.8 and not torch.equal(q, before)  # trained, but no margin
 
 
+@pytest.mark.parametrize("ties", [False, True])
+def test_margin_ties_keeps_an_equally_good_action_level_with_the_expert_one(ties):
+    """learner.margin_ties: the batch's expert_mask (actions 0 and 1 equally best) counts both as the expert's;
+    off, only the expert_action (0) leads, by the margin, and 1 is pushed down with 2."""
+    cfg = Config(learner={"lr": 1e-2, "gamma": 0.0, "batch_size": 2, "target": "graph", "margin_weight": 1.0,
+                          "margin": 0.8, "margin_ties": ties}, network={"hidden": [16]})
+    learner = DQNLearner(obs_dim=2, n_actions=3, network_cfg=cfg.network, learner_cfg=cfg.learner, seed=0)
+    expert_obs = np.array([[0.5, -0.5]], np.float32)
+    batch = {"obs": np.eye(2, dtype=np.float32), "action": np.array([2, 2]), "reward": np.zeros(2, np.float32),
+             "next_obs": np.eye(2, dtype=np.float32), "terminated": np.array([True, True]),
+             "graph_target": np.zeros(2, np.float32), "expert_obs": expert_obs, "expert_action": np.array([0]),
+             "expert_mask": np.array([[True, True, False]])}
+    for _ in range(300):
+        learner.update(batch)
+    q = learner.q(torch.as_tensor(expert_obs)).detach()[0]
+    assert float(max(q[0], q[1]) - q[2]) >= 0.8 - 1e-2  # either way the non-expert action trails by the margin
+    if ties:
+        assert float(abs(q[0] - q[1])) < 0.8 - 1e-2  # nothing pulls the two apart
+    else:
+        assert float(q[0] - q[1]) >= 0.8 - 1e-2
+
+
 def test_lr_final_decays_linearly_to_its_fraction_and_one_keeps_it_constant():
     decaying = _learner(lr_final=0.1)  # lr 1e-2 over 100 updates
     seen = []
