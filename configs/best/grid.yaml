@@ -6,8 +6,8 @@
 #   (the whole-grid planes: no MLP acts in an unseen layout even from exact labels, item 12);
 # - learner.target: graph: the forest's exhausted layouts give exact values, and the TD half of best/default's max
 #   ratchets Q up to 15-40 where no return exceeds 1 (every evaluation then scored 0);
-# - learner.margin_weight: 1: a large-margin loss on the graph's best action of each goal-path state ranks the actions, which
-#   regressing the values does not (the one-step gap is ~1 % of a value; learner.margin_ties stays off, as
+# - learner.margin_weight: 1: a large-margin loss on the graph's best action of each goal-path state ranks the
+#   actions, which regressing the values does not (the one-step gap is ~1 % of a value; learner.margin_ties stays off, as
 #   validated); the forest policy's episode memory then charges learner.margin per repeat of an (observation,
 #   action), so a loop is left at once.
 # FourRooms 100k, seeds 0 / 1: test success 0.63 / 0.63 (best/default: 0.00 with the view alone, every evaluation
