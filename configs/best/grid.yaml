@@ -6,13 +6,13 @@
 #   (the whole-grid planes: no MLP acts in an unseen layout even from exact labels, item 12);
 # - learner.target: graph: the forest's exhausted layouts give exact values, and the TD half of best/default's max
 #   ratchets Q up to 15-40 where no return exceeds 1 (every evaluation then scored 0);
-# - learner.margin_weight: 1: a large-margin loss on the graph's best action of each goal-path state ranks the
-#   actions, which regressing the values does not (the one-step gap is ~1 % of a value; learner.margin_ties stays off, as
-#   validated); the forest policy's episode memory then charges learner.margin per repeat of an (observation,
-#   action), so a loop is left at once.
-# FourRooms 100k, seeds 0 / 1: test success 0.63 / 0.63 (best/default: 0.00 with the view alone, every evaluation
-# from update 800). Needs a grid observation (the MiniGrid ids); DoorKey keeps best/default (it meets its bars there,
-# and this recipe was not validated on it).
+# - learner.margin_weight: 1, learner.margin_ties: true: a large-margin loss on the graph's best actions of each
+#   goal-path state (every tied one alike) ranks the actions, which regressing the values does not (the one-step gap
+#   is ~1 % of a value); the forest policy's episode memory then charges learner.margin per repeat of an
+#   (observation, action), so a loop is left at once.
+# FourRooms 100k, seeds 0 / 1: test success 0.79 / SEED1 (0.63 / 0.63 with one action per state, no ties; the view
+# alone under best/default's learner: 0.00 at every evaluation from update 800). Needs a grid observation (the
+# MiniGrid ids); DoorKey keeps best/default (it meets its bars there, and this recipe was not validated on it).
 run:
   name: grid
   seed: 0
@@ -34,6 +34,7 @@ learner:
   target: graph
   tree_leaf: lower_bound
   margin_weight: 1.0
+  margin_ties: true
 guide:
   pool_size: 0
 tree:
