@@ -10,7 +10,7 @@
 #   goal-path state (every tied one alike) ranks the actions, which regressing the values does not (the one-step gap
 #   is ~1 % of a value); the forest policy's episode memory then charges learner.margin per repeat of an
 #   (observation, action), so a loop is left at once.
-# FourRooms 100k, seeds 0 / 1: test success 0.79 / SEED1 (0.63 / 0.63 with one action per state, no ties; the view
+# FourRooms 100k, seeds 0 / 1: test success 0.79 / 0.77 (0.63 / 0.63 with one action per state, no ties; the view
 # alone under best/default's learner: 0.00 at every evaluation from update 800). Needs a grid observation (the
 # MiniGrid ids); DoorKey keeps best/default (it meets its bars there, and this recipe was not validated on it).
 run:
