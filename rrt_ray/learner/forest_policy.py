@@ -10,7 +10,7 @@ With `memory`, each episode also learns from its own steps (`EpisodeMemory`, LRT
 a vertex borrows its nearest vertex's Q, and where that vertex's best action does not do from here what it does
 there (a wall between them), a stateless policy would repeat it for the rest of the episode. With a `repeat_cost`
 (learner.margin where the large-margin loss is on), every (observation, action) the episode already took also
-costs that much per time: where the network ranks actions by a margin rather than by their values (a layout the
+costs that much per repeat: where the network ranks actions by a margin rather than by their values (a layout the
 forest never grew in), LRTA*'s discount alone takes dozens of repeats to leave a loop.
 """
 
