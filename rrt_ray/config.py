@@ -192,6 +192,13 @@ class TreeConfig(_Section):
     expand: Literal["one", "all"] = "one"
     """one = each rollout step tries one untried action (the paper); all = every untried action of the node,
     each from the restored state and counted as an env step (counterfactual actions for the learner)"""
+    inert_try_rate: float = Field(default=1.0, ge=0, le=1)
+    """tree.expand = all: the chance that a node tries an action which has never changed a state in this forest
+    (every child it made equals its parent: MiniGrid's done, or pickup in a grid with nothing to pick up);
+    1 = every untried action (no skipping). Once an action changes any state it is tried everywhere again, so a
+    rare but real effect (a key picked up) is found at this rate and then kept. An action left untried is marked
+    tried without an env step: the graph gives it the pessimistic leaf value. No effect where every action
+    moves the state (the paper envs)"""
     revisits: Literal["expand", "skip"] = "expand"
     """a child whose exact hidden state the forest already holds: expand = a node like any other (the paper);
     skip = kept as a transition, never expanded, and its rollout ends there (a graph search's closed set: in a
@@ -469,6 +476,9 @@ def _check_cross_fields(cfg: Config) -> None:
         lo >= hi for lo, hi in zip(cfg.env.state_low, cfg.env.state_high)
     ):
         raise ConfigError(f"env.state_low={cfg.env.state_low!r}: every bound must be below env.state_high")
+    if cfg.tree.inert_try_rate < 1 and cfg.tree.expand != "all":
+        raise ConfigError(f"tree.inert_try_rate={cfg.tree.inert_try_rate}: skips the untried actions that "
+                          f"tree.expand='all' would step; with tree.expand={cfg.tree.expand!r} it must be 1")
     if cfg.guide.pool_size == 0 and cfg.tree.metric != "euclidean_state":
         raise ConfigError(f"guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state' "
                           f"(got {cfg.tree.metric!r}; the Q metrics embed nodes with the guide's Q)")

@@ -7,7 +7,8 @@
                      add the child, stop at the episode's end
                      (tree.revisits = skip: also at a state the forest already held)
                      (tree.expand = all: also try every other untried action from the same restored
-                      state, each a counted env step, then go on from the sampled action's child)
+                      state, each a counted env step, then go on from the sampled action's child;
+                      tree.inert_try_rate < 1: an action that never moved a state is tried at that rate)
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class Explorer:
         self._uniform_share = float(tree_cfg.uniform_share)
         self._cosine = tree_cfg.metric == "cosine_softmax_q"
         self._expand_all = tree_cfg.expand == "all"
+        self._inert_rate = float(tree_cfg.inert_try_rate)
+        self._stepped_any = np.zeros(self.env.n_actions, bool)  # per action: made a child in this forest
+        self._moved_any = np.zeros(self.env.n_actions, bool)  # per action: made a child unlike its parent
         rows = tree_cfg.rollout_batch * (self.env.n_actions if self._expand_all else 1)  # a step's children, at most
         self._stepped = _step_buffers(self.env, rows)
         self._picks = np.zeros(tree_cfg.rollout_batch, np.int64)
@@ -163,6 +167,11 @@ class Explorer:
             movers, nodes, actions = [], [], []  # movers: the rollout each child advances, or None
             for rollout, node, action in zip(active, starts.tolist(), picks.tolist()):
                 acts = [action] + [a for a in np.flatnonzero(~forest.tried[node]).tolist() if a != action]
+                if self._inert_rate < 1:
+                    acts, action = self._skip_inert(node, acts, action)
+                    if action < 0:  # every untried action skipped: the node is spent, its rollout ends
+                        rollout[1] = 0
+                        continue
                 for a in acts[: budget - len(nodes)]:
                     movers.append(rollout if a == action else None)
                     nodes.append(node)
@@ -178,6 +187,9 @@ class Explorer:
         probs, feats = self._probs[:k], self._feats[:k]
         step_kernels.embed(self.q(res.obs), res.state, self._temperature, self._cosine, self.low, self._span,
                            probs, feats)
+        if self._inert_rate < 1:  # an action that moved any state is never skipped again
+            self._stepped_any[actions] = True
+            self._moved_any[actions[(res.state != forest.state[nodes]).any(axis=1)]] = True
         children = forest.add_children(nodes, actions, res.state, res.obs, res.reward, res.terminated,
                                        res.truncated, probs, feats, self.version)
         done = (res.terminated | res.truncated | forest.revisit[children.start:children.stop]).tolist()
@@ -186,6 +198,25 @@ class Explorer:
                 rollout[0] = child
                 rollout[1] = 0 if end else rollout[1] - 1
         return len(nodes)
+
+    def _skip_inert(self, node: int, acts: list[int], action: int) -> tuple[list[int], int]:
+        """tree.inert_try_rate: keep each inert action (stepped before, never moved a state) with that chance,
+        mark the others tried with no env step. Returns the kept actions, the rollout's own first (the sampled
+        one if kept, else one drawn from the guide's probabilities over the kept), and -1 as the rollout's
+        action when none is kept."""
+        inert = self._stepped_any & ~self._moved_any
+        kept = [a for a in acts if not inert[a] or self.rng.random() < self._inert_rate]
+        for a in acts:
+            if a not in kept:
+                self.forest.mark_tried(node, a)
+        if not kept:
+            return kept, -1
+        if action not in kept:
+            p = self.forest.probs[node, kept].astype(np.float64)
+            action = kept[int(self.rng.choice(len(kept), p=p / p.sum()))]
+            kept.remove(action)
+            kept.insert(0, action)
+        return kept, action
 
     def _step_each(self, nodes: list[int], actions: list[int]) -> BatchStep:
         """`env.step_many` for an env without batched dynamics (or a batch of one): step_from row by row, into
@@ -209,7 +240,8 @@ class Explorer:
     def get_state(self) -> dict:
         return {"forest": self.forest.state_dict(), "rng": self.rng.bit_generator.state,
                 "active": [list(r) for r in self._active], "targets": self._targets.copy(), "env_steps": self.env_steps,
-                "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds)}
+                "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds),
+                "inert": np.stack([self._stepped_any, self._moved_any])}
 
     def set_state(self, state: dict) -> None:
         self.forest.load_state_dict(state["forest"])
@@ -219,6 +251,8 @@ class Explorer:
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])
+        if "inert" in state:  # checkpoints from before tree.inert_try_rate: nothing learnt yet
+            self._stepped_any, self._moved_any = (row.copy() for row in state["inert"])
 
 
 class _ZeroQ:

@@ -139,6 +139,13 @@ class Forest:
             self._mark_revisits(np.arange(first, first + k))
         return range(first, first + k)
 
+    def mark_tried(self, node: int, action: int) -> None:
+        """Count an action as tried at a node without a child (tree.inert_try_rate skipped it); a node with
+        nothing left to try is no longer valid."""
+        self.tried[node, action] = True
+        if self.tried[node].all():
+            self._invalidate(node)
+
     # -- search ------------------------------------------------------------------------------
     def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         stop = self.n_nodes if stop is None else stop

@@ -23,6 +23,8 @@ def test_casts_declared_types():
     ({"learner": {"updates": "many"}}, r"learner.updates='many': Input should be a valid integer"),
     ({"env": {"id": "Nope-v0"}}, r"env.id='Nope-v0': unknown env"),
     ({"env": {"id": "MountainCar-v0", "state_low": [0.0], "state_high": [1.0]}}, r"env.state_low=\[0.0\]: needs 2 values"),
+    ({"tree": {"inert_try_rate": 0.5}}, r"tree.inert_try_rate=0.5: skips the untried actions that tree.expand='all'"),
+    ({"tree": {"inert_try_rate": 1.5}}, r"tree.inert_try_rate=1.5: Input should be less than or equal to 1"),
 ])
 def test_bad_values_name_field_value_and_allowed(data, message):
     with pytest.raises(ConfigError, match=message) as err:

@@ -199,3 +199,69 @@ def test_render_refuses_an_env_whose_policy_sees_the_adapters_observation(tmp_pa
 
     with pytest.raises(ConfigError, match=r"Gymnasium's env observes a Dict, the policy the adapter's \d+ values"):
         check_render("MiniGrid-DoorKey-5x5-v0", tmp_path / "x.png")
+
+
+def _inert_explorer(env_id, rate, n, seed=0, **tree):
+    from rrt_ray.explorer import Explorer
+
+    cfg = Config(env={"id": env_id}, tree=dict(metric="euclidean_state", expand="all", revisits="skip", n_samples=n,
+                                                 n_roots=2, inert_try_rate=rate, **tree))
+    return Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=seed, weights=None)
+
+
+def _children_by_action(f):
+    kids = f.parent[: f.n_nodes] >= 0
+    return np.bincount(f.action[: f.n_nodes][kids], minlength=f.n_actions)
+
+
+def test_inert_actions_are_stepped_at_their_rate_and_the_budget_goes_to_new_states(mg):
+    """FourRooms' pickup, drop, toggle and done never change a state. At tree.inert_try_rate 0 each is stepped
+    once (at the first node, before anything is known), then marked tried with no env step; every step is still
+    one transition, the forest holds more distinct states than the plain expand-all forest of the same budget,
+    and a node with nothing left to try is never chosen again."""
+    n = 6000
+    plain, never = _inert_explorer("MiniGrid-FourRooms-v0", 1.0, n), _inert_explorer("MiniGrid-FourRooms-v0", 0.0, n)
+    for ex in (plain, never):
+        assert len(ex.grow(n)) == n and ex.env_steps == n == ex.forest.n_transitions
+    f = never.forest
+    np.testing.assert_array_equal(never._moved_any, [True, True, True, False, False, False, False])
+    np.testing.assert_array_equal(_children_by_action(f)[3:], [1, 1, 1, 1])
+    assert f.tried[: f.n_nodes][f.parent[: f.n_nodes] >= 0].sum() > (f.parent[: f.n_nodes] >= 0).sum()  # marked
+    spent = f.tried[: f.n_nodes].all(axis=1)
+    assert not (f.valid_mask() & spent).any()
+    assert f.distinct_states() > 1.6 * plain.forest.distinct_states()
+    some = _inert_explorer("MiniGrid-FourRooms-v0", 0.25, n)
+    some.grow(n)
+    by_action = _children_by_action(some.forest)
+    assert 0.2 < by_action[3:].mean() / by_action[:3].mean() < 0.3  # each inert action a quarter as often
+
+
+def test_a_rare_effect_is_found_and_then_tried_everywhere(mg):
+    """DoorKey-5x5: pickup and toggle change the state only facing the key or the door, yet at rate 0.125 the
+    forest finds both, and from then on tries them at every expanded node; only done stays inert. A checkpoint
+    carries what was learnt: a restored twin grows the same forest."""
+    ex = _inert_explorer("MiniGrid-DoorKey-5x5-v0", 0.125, 6000)
+    ex.grow(6000)
+    np.testing.assert_array_equal(ex._moved_any, [True] * 6 + [False])
+    assert ex.stats()["tree/goal_transitions"] > 0
+    twin = _inert_explorer("MiniGrid-DoorKey-5x5-v0", 0.125, 6000)
+    twin.set_state(ex.get_state())
+    ex.grow(1000), twin.grow(1000)
+    n = ex.forest.n_nodes
+    np.testing.assert_array_equal(twin.forest.state[:n], ex.forest.state[:n])
+    np.testing.assert_array_equal(twin.forest.tried[:n], ex.forest.tried[:n])
+
+
+def test_skip_inert_keeps_moving_actions_and_moves_the_rollout_to_a_kept_one(mg):
+    ex = _inert_explorer("MiniGrid-FourRooms-v0", 0.0, 100)
+    ex._stepped_any[:] = True
+    ex._moved_any[:] = [True, False, True, False, False, False, False]
+    node = ex.forest.n_nodes - 1
+    ex.forest.tried[node] = False
+    kept, action = ex._skip_inert(node, [1, 0, 2, 3, 4, 5, 6], 1)  # the sampled action (1) is inert
+    assert sorted(kept) == [0, 2] and action == kept[0]
+    np.testing.assert_array_equal(ex.forest.tried[node], [False, True, False, True, True, True, True])
+    ex._moved_any[:] = False
+    ex.forest.tried[node] = False
+    assert ex._skip_inert(node, list(range(7)), 0) == ([], -1) and ex.forest.tried[node].all()
+    assert not ex.forest.valid_mask()[node]
