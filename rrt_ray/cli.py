@@ -150,6 +150,9 @@ def _run(args) -> int:
             from rrt_ray.config import BUDGET_RULE
 
             print(f"# sizes derived from the budget: {BUDGET_RULE}")
+        if cfg._grid_overlay:
+            keys = ", ".join(f"{k}={v}" for k, v in cfg._grid_overlay.items())
+            print(f"# applied for a grid observation (run.on_grid_observation): {keys}")
         print(cfg.to_yaml(), end="")
         return 0
     check_memory(cfg, args.allow_large)  # before anything is written or allocated

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from rrt_ray.errors import ConfigError  # re-exported: `from rrt_ray.config import ConfigError` keeps working
 
@@ -37,6 +37,11 @@ class RunConfig(_Section):
     """name of the run; results go to `<out_dir>/<name>`"""
     seed: int = Field(default=0, ge=0)
     """root seed (>= 0); every actor, pool and learner seed is spawned from it"""
+    on_grid_observation: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    """sections' keys that replace the config's own where the env's observation is a grid
+    (EnvSpec.grid_observation: the MiniGrid ids), e.g. {network: {input_features: egocentric}}; a --set of the
+    same key still wins. best/default holds its grid rule here; --print-config shows the keys applied, and the
+    resolved config holds them in their sections with this emptied (a resume cannot apply it twice)"""
     out_dir: str = "results"
     """folder that receives one sub-folder per run"""
     arms: list[Arm] = Field(default_factory=lambda: ["rrt", "fixed_buffer", "dqn"], min_length=1)
@@ -315,9 +320,15 @@ class Config(_Section):
     baselines: BaselineConfig = BaselineConfig()
     eval: EvalConfig = EvalConfig()
     explorer: ExplorerConfig = ExplorerConfig()
+    _grid_overlay: dict[str, Any] = PrivateAttr(default_factory=dict)  # the keys build_config applied from it
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
+
+    def __eq__(self, other) -> bool:  # what runs, not how it was resolved (the private overlay record)
+        return isinstance(other, Config) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
@@ -423,12 +434,40 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _draws_layouts(data: dict[str, Any]) -> bool:
+def grid_overlay(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """The dotted keys of `on_grid_observation` to apply (those no override sets), where the env has a grid
+    observation; {} elsewhere. The overlay is checked as a config of its own either way, so a typo in it is
+    refused on every env."""
+    run = data.get("run")
+    overlay = run.get("on_grid_observation") if isinstance(run, dict) else None
+    if not overlay:
+        return {}
+    if not isinstance(overlay, dict) or not all(isinstance(v, dict) for v in overlay.values()):
+        raise ConfigError(f"run.on_grid_observation={overlay!r}: must map sections to keys, e.g. "
+                          f"{{network: {{input_features: egocentric}}}}")
+    if "on_grid_observation" in overlay.get("run", {}):
+        raise ConfigError("run.on_grid_observation.run.on_grid_observation: an overlay cannot hold another")
+    try:
+        Config.model_validate(overlay)
+    except ValidationError as err:
+        raise ConfigError(f"run.on_grid_observation.{_format_error(err)}") from None
+    if not _env_spec(data).grid_observation:
+        return {}
+    flat = {f"{section}.{key}": value for section, keys in overlay.items() for key, value in keys.items()}
+    given = {key for key in overrides} | {f"{key}.{k}" for key, v in overrides.items() if isinstance(v, dict) for k in v}
+    return {key: value for key, value in flat.items() if key not in given}
+
+
+def _env_spec(data: dict[str, Any]):
     from rrt_ray.envs import registry  # late: envs import gymnasium
 
     env = data.get("env")
     env_id = env.get("id", EnvConfig().id) if isinstance(env, dict) else EnvConfig().id
-    return registry.get_spec(str(env_id)).layouts  # an unknown id raises its own ConfigError here
+    return registry.get_spec(str(env_id))  # an unknown id raises its own ConfigError here
+
+
+def _draws_layouts(data: dict[str, Any]) -> bool:
+    return _env_spec(data).layouts
 
 
 RETIRED = {("eval", "forest_resolution"): None}
@@ -449,12 +488,19 @@ def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) 
     data = drop_retired(data)
     for key, value in (overrides or {}).items():
         _set_dotted(data, key, value)
+    applied = grid_overlay(data, overrides or {})
+    for key, value in applied.items():
+        _set_dotted(data, key, value)
+    if applied or (isinstance(data.get("run"), dict) and data["run"].get("on_grid_observation")
+                   and _env_spec(data).grid_observation):
+        data["run"]["on_grid_observation"] = {}  # applied: the saved config holds the outcome, so a resume cannot redo it
     for key, value in budget_sizes(data).items():  # written out: the saved config says what ran
         _set_dotted(data, key, value)
     try:
         cfg = Config.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_error(err)) from None
+    cfg._grid_overlay = applied
     _check_cross_fields(cfg)
     return cfg
 

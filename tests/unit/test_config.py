@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+import yaml
 
 from rrt_ray.config import ConfigError, build_config, load_config
 
@@ -118,6 +119,43 @@ def test_the_budget_spreads_the_roots_only_where_each_reset_draws_its_own_layout
     assert build_config({**grid, "env": {"id": "SparseKeyDoor-v0"}}).tree.n_roots == 1
     assert build_config({**grid, "env": {"id": "Acrobot-v1"}}).tree.n_roots == 1
     assert build_config({"env": {"id": "MiniGrid-DoorKey-8x8-v0"}}).tree.n_roots == 1  # no budget, nothing derived
+
+
+def test_the_grid_overlay_applies_only_to_a_grid_observation_and_a_set_key_wins(tmp_path):
+    """run.on_grid_observation: its keys replace the sections' on a MiniGrid id, nowhere else; a --set of one of its
+    keys (dotted or as a section) keeps the user's value; the resolved config holds the outcome and an empty
+    overlay, so it reloads to itself (a resume cannot apply the overlay over a --set); a typo in the overlay is
+    refused on every env, naming the overlay's key; --print-config says what was applied."""
+    pytest.importorskip("minigrid")
+    from rrt_ray.config import build_config
+
+    base = {"learner": {"target": "td_graph_bound"}, "network": {"input_norm": "obs_bounds"},
+            "run": {"on_grid_observation": {"network": {"input_features": "egocentric", "input_norm": "none"},
+                                            "learner": {"target": "graph", "margin_weight": 1.0}}}}
+    plain = build_config(base)  # CartPole: nothing applied, the overlay kept
+    assert (plain.network.input_features, plain.learner.target) == ("none", "td_graph_bound")
+    assert plain.run.on_grid_observation == base["run"]["on_grid_observation"] and build_config(plain.to_dict()) == plain
+    grid = build_config(base, {"env.id": "MiniGrid-FourRooms-v0"})
+    assert (grid.network.input_features, grid.network.input_norm) == ("egocentric", "none")
+    assert (grid.learner.target, grid.learner.margin_weight) == ("graph", 1.0)
+    assert grid.run.on_grid_observation == {} and grid._grid_overlay["learner.target"] == "graph"
+    assert build_config(grid.to_dict()) == grid
+    mine = build_config(base, {"env.id": "MiniGrid-FourRooms-v0", "learner.target": "td_graph_bound"})
+    assert (mine.learner.target, mine.learner.margin_weight) == ("td_graph_bound", 1.0)
+    assert build_config(mine.to_dict()).learner.target == "td_graph_bound"  # the resume keeps the user's value
+    section = build_config(base, {"env.id": "MiniGrid-FourRooms-v0", "network": {"input_features": "none"}})
+    assert (section.network.input_features, section.network.input_norm) == ("none", "none")
+    bad = {**base, "run": {"on_grid_observation": {"learner": {"targte": "graph"}}}}
+    with pytest.raises(ConfigError, match=r"^run.on_grid_observation.learner.targte: unknown key \(allowed: "):
+        build_config(bad)
+    with pytest.raises(ConfigError, match=r"^run.on_grid_observation=\['learner'\]: must map sections to keys"):
+        build_config({"run": {"on_grid_observation": ["learner"]}})
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump(base))
+    proc = run_cli("run", str(cfg), "--set", "env.id=MiniGrid-FourRooms-v0", "--print-config", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    line = next(l for l in proc.stdout.splitlines() if l.startswith("# applied for a grid observation"))
+    assert "network.input_features=egocentric" in line and "learner.target=graph" in line
 
 
 def test_a_retired_field_loads_at_the_value_that_left_it_alone_and_is_refused_at_any_other(tmp_path):
