@@ -358,3 +358,20 @@ def test_skip_revisits_expands_each_state_once_and_resets_roots_when_exhausted(r
     ex.grow(500), twin.grow(500)
     np.testing.assert_array_equal(twin.forest.revisit[: twin.forest.n_nodes], ex.forest.revisit[: ex.forest.n_nodes])
     np.testing.assert_array_equal(twin.forest.state[: twin.forest.n_nodes], ex.forest.state[: ex.forest.n_nodes])
+
+
+@pytest.mark.parametrize("env_id", ["MountainCar-v0", "Acrobot-v1"])
+def test_inert_try_rate_changes_nothing_where_every_action_moves_the_state(env_id):
+    """tree.inert_try_rate skips only actions that never moved a state; in the paper envs each does at the first
+    node, so the forest and its random stream are those of rate 1."""
+    common = dict(metric="euclidean_state", expand="all", revisits="skip", n_samples=900, rollout_batch=4)
+    forests = []
+    for rate in (1.0, 0.125):
+        ex = make_explorer(env_id, inert_try_rate=rate, **common)
+        ex.grow(900)
+        forests.append(ex.forest)
+    assert ex._moved_any.all()  # the rate-0.125 forest did track its actions
+    n = forests[0].n_nodes
+    assert forests[1].n_nodes == n
+    np.testing.assert_array_equal(forests[0].state[:n], forests[1].state[:n])
+    np.testing.assert_array_equal(forests[0].tried[:n], forests[1].tried[:n])
