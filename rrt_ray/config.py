@@ -149,7 +149,7 @@ class LearnerConfig(_Section):
     acts in unseen FourRooms layouts (docs/learning.md item 14)"""
     margin_ties: bool = False
     """the margin loss takes every action the graph values equally best as a_E (a grid's equally short routes are
-    then not pushed apart); False = the one greedy action (the first of a tie), as best/grid was validated"""
+    then not pushed apart); False = the one greedy action (the first of a tie); best/default's grid rule sets True"""
     margin: float = Field(default=0.8, gt=0)
     """the margin of margin_weight's loss (DQfD: 0.8); the forest policy's episode memory also charges it per
     repeat of an (observation, action) (eval.forest_memory)"""

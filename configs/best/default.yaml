@@ -14,11 +14,23 @@
 # -103.8 / -100.7 without it, and Acrobot was no better with it; docs/learning.md). Each evaluation also
 # scores the forest policy (the graph's values at the observation's vertex, the network's elsewhere); the
 # validation seeds pick the snapshot, network or forest. Graph values need a deterministic env (others are refused).
+# Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces five keys (--print-config
+# lists them; docs/learning.md items 12-15): the network sees the grid centred on the agent and turned to face one
+# way (the whole-grid planes: no MLP acts in a FourRooms layout it never saw, even from exact labels); graph targets
+# alone (the TD half of the max ratchets Q up to 15-40 where no return exceeds 1); a large-margin loss on the
+# graph's best actions, every tied one alike (regressing values does not rank actions whose gap is ~1 % of a
+# value), whose margin the episode memory also charges per repeat; and actions that never moved a state are tried
+# at 1 node in 8 (4 of FourRooms' 7 actions change nothing: the forest then grows in 28 layouts instead of 16).
+# Seeds 0-1 (validation): FourRooms test success 0.78 / 0.95 (0.04-0.12 without the rule), DoorKey-8x8 0.98 / ...
 run:
   name: default
   seed: 0
   arms: [rrt, dqn, sb3_dqn]
   env_steps: 20000
+  on_grid_observation:
+    network: {input_features: egocentric, input_norm: none}
+    learner: {target: graph, margin_weight: 1.0, margin_ties: true}
+    tree: {inert_try_rate: 0.125}
 env:
   id: Acrobot-v1
 network:
