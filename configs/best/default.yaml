@@ -21,7 +21,8 @@
 # graph's best actions, every tied one alike (regressing values does not rank actions whose gap is ~1 % of a
 # value), whose margin the episode memory also charges per repeat; and actions that never moved a state are tried
 # at 1 node in 8 (4 of FourRooms' 7 actions change nothing: the forest then grows in 28 layouts instead of 16).
-# Seeds 0-1 (validation): FourRooms test success 0.78 / 0.95 (0.04-0.12 without the rule), DoorKey-8x8 0.98 / ...
+# Seeds 0-1 (validation), test success: FourRooms 0.78 / 0.95, DoorKey-8x8 0.98 / 1.00; DoorKey-5x5 1.00 / 1.00
+# (without the inert actions' rate).
 run:
   name: default
   seed: 0
