@@ -129,6 +129,19 @@ def test_fourrooms_views_benchmark_runs():
     assert all(0.0 <= float(r[i]) <= 1.0 for r in rows for i in (4, 5, 6))
 
 
+def test_inert_actions_benchmark_runs():
+    """benchmarks/inert_actions.py at a tiny FourRooms budget: a row per rate, every env step counted, and skipping
+    the inert actions (rate 0) leaves fewer children equal to their parent than stepping them all (rate 1)."""
+    pytest.importorskip("minigrid")
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/inert_actions.py"), "--steps", "3000",
+                           "--rates", "1", "0"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = [line.split("|")[1:-1] for line in proc.stdout.splitlines() if line.startswith(("| 1 |", "| 0 |"))]
+    assert [r[0].strip() for r in rows] == ["1", "0"] and all(r[1].strip() == "3,000" for r in rows)
+    loops = [float(r[5].strip().rstrip("%")) for r in rows]
+    assert loops[1] < loops[0]
+
+
 def test_tree_growth_benchmark_runs():
     """benchmarks/tree_growth.py at tiny sizes: the growth table (both searches, two batch sizes) and the
     alternating marginal-cost table, whose ratios are positive numbers."""
