@@ -154,3 +154,28 @@ def test_tree_growth_benchmark_runs():
     marginal = [r.split("|")[1:-1] for r in rows[-2:]]
     assert [m[1].strip() for m in marginal] == ["1", "4"] and all(float(m[-1]) > 0 for m in marginal)
     assert "recall vs the exact float32 scan" in proc.stdout
+
+
+def test_best_default_on_a_grid_env_runs_its_grid_rule_and_resumes_it_unchanged(tmp_path):
+    """`rrt-ray run best/default` on DoorKey-5x5 with a tiny budget: the saved config holds the grid rule's keys
+    (the egocentric view, graph targets, the margin's ties, the inert actions' rate) with a --set one kept, and an
+    empty overlay; `--resume` of the finished run leaves its evaluation rows as they were."""
+    pytest.importorskip("minigrid")
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "rrt_ray", "run", "best/default", "--set", "env.id=MiniGrid-DoorKey-5x5-v0",
+            "--set", "run.env_steps=1500", "--set", "run.arms=[rrt]", "--set", "learner.updates=20",
+            "--set", "learner.eval_every=10", "--set", "learner.batch_size=32", "--set", "network.hidden=[32]",
+            "--set", "eval.episodes=3", "--set", "eval.validation_episodes=3", "--set", "learner.margin_ties=false",
+            "--set", "run.progress=false"]
+    proc = subprocess.run([*args, "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["network"]["input_features"] == "egocentric" and saved["learner"]["target"] == "graph"
+    assert saved["learner"]["margin_weight"] == 1.0 and saved["tree"]["inert_try_rate"] == 0.125
+    assert saved["learner"]["margin_ties"] is False and saved["run"]["on_grid_observation"] == {}
+    before = (out / "evaluations.csv").read_bytes()
+    again = subprocess.run([sys.executable, "-m", "rrt_ray", "run", "--resume", str(out)], capture_output=True,
+                           text=True, timeout=300, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert (out / "evaluations.csv").read_bytes() == before
+    assert yaml.safe_load((out / "config.yaml").read_text()) == saved
