@@ -48,6 +48,7 @@ class Explorer:
         self._inert_rate = float(tree_cfg.inert_try_rate)
         self._stepped_any = np.zeros(self.env.n_actions, bool)  # per action: made a child in this forest
         self._moved_any = np.zeros(self.env.n_actions, bool)  # per action: made a child unlike its parent
+        self._skipped: list[list[int]] = [[] for _ in range(self.env.n_actions)]  # per inert action: nodes that skipped it
         rows = tree_cfg.rollout_batch * (self.env.n_actions if self._expand_all else 1)  # a step's children, at most
         self._stepped = _step_buffers(self.env, rows)
         self._picks = np.zeros(tree_cfg.rollout_batch, np.int64)
@@ -187,11 +188,16 @@ class Explorer:
         probs, feats = self._probs[:k], self._feats[:k]
         step_kernels.embed(self.q(res.obs), res.state, self._temperature, self._cosine, self.low, self._span,
                            probs, feats)
+        found = None
         if self._inert_rate < 1:  # an action that moved any state is never skipped again
             self._stepped_any[actions] = True
-            self._moved_any[actions[(res.state != forest.state[nodes]).any(axis=1)]] = True
+            moved = np.zeros_like(self._moved_any)
+            moved[actions[(res.state != forest.state[nodes]).any(axis=1)]] = True
+            found, self._moved_any = moved & ~self._moved_any, self._moved_any | moved
         children = forest.add_children(nodes, actions, res.state, res.obs, res.reward, res.terminated,
                                        res.truncated, probs, feats, self.version)
+        if found is not None and found.any():
+            self._reopen(np.flatnonzero(found))
         done = (res.terminated | res.truncated | forest.revisit[children.start:children.stop]).tolist()
         for rollout, child, end in zip(movers, children, done):
             if rollout is not None:
@@ -209,6 +215,7 @@ class Explorer:
         for a in acts:
             if a not in kept:
                 self.forest.mark_tried(node, a)
+                self._skipped[a].append(node)
         if not kept:
             return kept, -1
         if action not in kept:
@@ -217,6 +224,19 @@ class Explorer:
             kept.remove(action)
             kept.insert(0, action)
         return kept, action
+
+    def _reopen(self, actions: np.ndarray) -> None:
+        """Actions that just moved a state for the first time: the nodes that skipped them try them after all
+        (they are untried again, and valid where nothing else bars them), so a rare effect found late (a key
+        picked up in the tenth layout) is not missing from the states expanded before."""
+        nodes = np.unique(np.concatenate([np.asarray(self._skipped[a], np.int64) for a in actions]))
+        for a in actions.tolist():
+            self.forest.tried[self._skipped[a], a] = False
+            self._skipped[a] = []
+        if len(nodes):
+            f = self.forest
+            q = self.q(f.obs[nodes])
+            self.forest.reopen(nodes, self._features(q, f.state[nodes]))
 
     def _step_each(self, nodes: list[int], actions: list[int]) -> BatchStep:
         """`env.step_many` for an env without batched dynamics (or a batch of one): step_from row by row, into
@@ -241,7 +261,8 @@ class Explorer:
         return {"forest": self.forest.state_dict(), "rng": self.rng.bit_generator.state,
                 "active": [list(r) for r in self._active], "targets": self._targets.copy(), "env_steps": self.env_steps,
                 "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds),
-                "inert": np.stack([self._stepped_any, self._moved_any])}
+                "inert": np.stack([self._stepped_any, self._moved_any]),
+                "skipped": [np.asarray(nodes, np.int64) for nodes in self._skipped]}
 
     def set_state(self, state: dict) -> None:
         self.forest.load_state_dict(state["forest"])
@@ -251,8 +272,11 @@ class Explorer:
         self.env_steps = state["env_steps"]
         self.extra_roots = state["extra_roots"]
         self.reset_seeds = list(state["reset_seeds"])
+        for seed in self.reset_seeds:  # the env's own record of the roots (MiniGrid draws its targets' layouts from it)
+            self.env.reset(seed)
         if "inert" in state:  # checkpoints from before tree.inert_try_rate: nothing learnt yet
             self._stepped_any, self._moved_any = (row.copy() for row in state["inert"])
+            self._skipped = [np.asarray(nodes).tolist() for nodes in state.get("skipped", self._skipped)]
 
 
 class _ZeroQ:

@@ -265,3 +265,23 @@ def test_skip_inert_keeps_moving_actions_and_moves_the_rollout_to_a_kept_one(mg)
     ex.forest.tried[node] = False
     assert ex._skip_inert(node, list(range(7)), 0) == ([], -1) and ex.forest.tried[node].all()
     assert not ex.forest.valid_mask()[node]
+
+
+def test_an_action_found_to_move_is_tried_at_every_node_that_skipped_it(mg):
+    """DoorKey-8x8 at rate 0.125: pickup moves a state only facing the key, so nodes expanded before the forest
+    first picks a key up skip it. Once it moves, those nodes get it back (untried, valid again): at the end no
+    node has tried an action that moved somewhere without a child for it, and the restored twin agrees."""
+    ex = _inert_explorer("MiniGrid-DoorKey-8x8-v0", 0.125, 20000)
+    ex.grow(20000)
+    f, n = ex.forest, ex.forest.n_nodes
+    assert ex._moved_any[3]  # pickup
+    kids = np.flatnonzero(f.parent[:n] >= 0)
+    has_child = np.zeros((n, f.n_actions), bool)
+    has_child[f.parent[kids], f.action[kids]] = True
+    moving = np.flatnonzero(ex._moved_any)
+    assert not (f.tried[:n][:, moving] & ~has_child[:, moving]).any()
+    assert all(not ex._skipped[a] for a in moving) and ex._skipped[6]  # done: still skipped where it was
+    twin = _inert_explorer("MiniGrid-DoorKey-8x8-v0", 0.125, 20000)
+    twin.set_state(ex.get_state())
+    ex.grow(2000), twin.grow(2000)
+    np.testing.assert_array_equal(twin.forest.state[: ex.forest.n_nodes], ex.forest.state[: ex.forest.n_nodes])
