@@ -285,3 +285,22 @@ def test_an_action_found_to_move_is_tried_at_every_node_that_skipped_it(mg):
     twin.set_state(ex.get_state())
     ex.grow(2000), twin.grow(2000)
     np.testing.assert_array_equal(twin.forest.state[: ex.forest.n_nodes], ex.forest.state[: ex.forest.n_nodes])
+
+
+def test_nodes_given_back_an_action_start_the_next_rollouts(mg):
+    """_reopen: a node that skipped an action which then moved a state is untried in it again, valid, and the
+    next rollout starts there (not wherever a random target leads); a checkpoint carries the queue."""
+    ex = _inert_explorer("MiniGrid-FourRooms-v0", 0.0, 2000)
+    ex.grow(2000)
+    f = ex.forest
+    node = int(ex._skipped[3][-1])  # pickup: skipped at this node (it never moves a FourRooms state)
+    assert f.tried[node, 3] and not ex._pending
+    ex._active.clear()
+    ex._reopen(np.array([3]))
+    assert not f.tried[node, 3] and f.valid_mask()[node] and node in ex._pending and not ex._skipped[3]
+    first = ex._pending[0]
+    twin = _inert_explorer("MiniGrid-FourRooms-v0", 0.0, 2000)
+    twin.set_state(ex.get_state())
+    assert twin._pending == ex._pending and twin._skipped == ex._skipped
+    ex._start_rollouts(1)
+    assert len(ex._active) == 1 and ex._active[0][0] == first and first not in ex._pending
