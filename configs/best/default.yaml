@@ -14,14 +14,16 @@
 # -103.8 / -100.7 without it, and Acrobot was no better with it; docs/learning.md). Each evaluation also
 # scores the forest policy (the graph's values at the observation's vertex, the network's elsewhere); the
 # validation seeds pick the snapshot, network or forest. Graph values need a deterministic env (others are refused).
-# Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces five keys (--print-config
+# Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces six keys (--print-config
 # lists them; docs/learning.md items 12-15): the network sees the grid centred on the agent and turned to face one
 # way (the whole-grid planes: no MLP acts in a FourRooms layout it never saw, even from exact labels); graph targets
 # alone (the TD half of the max ratchets Q up to 15-40 where no return exceeds 1); a large-margin loss on the
 # graph's best actions, every tied one alike (regressing values does not rank actions whose gap is ~1 % of a
 # value), whose margin the episode memory also charges per repeat; and actions that never moved a state are tried
-# at 1 node in 8 (4 of FourRooms' 7 actions change nothing: the forest then grows in 28 layouts instead of 16).
-# Seeds 0-1 (validation), test success: FourRooms 0.78 / 0.95, DoorKey-8x8 0.98 / 1.00; DoorKey-5x5 1.00 / 1.00
+# at 1 node in 8 (4 of FourRooms' 7 actions change nothing: the forest then grows in 28 layouts instead of 16;
+# one that moves a state after all, DoorKey's pickup, is given back to every node that skipped it, first in line).
+# Seeds 0-1 (validation), test success: FourRooms 0.78 / 0.95, DoorKey-8x8 0.98 / 1.00 (both before skipped actions
+# were given back); DoorKey-5x5 1.00 / 1.00
 # (without the inert actions' rate).
 run:
   name: default
