@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from rrt_ray.envs import BatchedEnv, BatchStep, make_env
@@ -49,7 +51,7 @@ class Explorer:
         self._stepped_any = np.zeros(self.env.n_actions, bool)  # per action: made a child in this forest
         self._moved_any = np.zeros(self.env.n_actions, bool)  # per action: made a child unlike its parent
         self._skipped: list[list[int]] = [[] for _ in range(self.env.n_actions)]  # per inert action: nodes that skipped it
-        self._pending: list[int] = []  # nodes given back a skipped action, to expand before any random target
+        self._pending: deque[int] = deque()  # nodes given back a skipped action, to expand before any random target
         rows = tree_cfg.rollout_batch * (self.env.n_actions if self._expand_all else 1)  # a step's children, at most
         self._stepped = _step_buffers(self.env, rows)
         self._picks = np.zeros(tree_cfg.rollout_batch, np.int64)
@@ -136,7 +138,7 @@ class Explorer:
         target. Stops at the first target that finds no valid node: every node is exhausted, so that target
         gets a fresh root."""
         while self._pending and m > 0:  # nodes given back an action (_reopen) come before any random target
-            node = self._pending.pop(0)
+            node = self._pending.popleft()
             if self.forest.valid_mask(node, node + 1)[0] and all(r[0] != node for r in self._active):
                 self._active.append([node, self.cfg.rollout_k, self._uniform()])
                 m -= 1
@@ -245,9 +247,8 @@ class Explorer:
         if len(nodes):
             f = self.forest
             q = self.q(f.obs[nodes])
-            f.reopen(nodes, self._features(q, f.state[nodes]))
             # first in line for the next rollouts: a random target would reach few of them before the budget ends
-            self._pending.extend(nodes[f.valid_mask()[nodes]].tolist())
+            self._pending.extend(f.reopen(nodes, self._features(q, f.state[nodes])).tolist())
 
     def _step_each(self, nodes: list[int], actions: list[int]) -> BatchStep:
         """`env.step_many` for an env without batched dynamics (or a batch of one): step_from row by row, into
@@ -274,7 +275,7 @@ class Explorer:
                 "extra_roots": self.extra_roots, "reset_seeds": list(self.reset_seeds),
                 "inert": np.stack([self._stepped_any, self._moved_any]),
                 "skipped": [np.asarray(nodes, np.int64) for nodes in self._skipped],
-                "pending": np.asarray(self._pending, np.int64)}
+                "pending": np.asarray(list(self._pending), np.int64)}
 
     def set_state(self, state: dict) -> None:
         self.forest.load_state_dict(state["forest"])
@@ -289,7 +290,7 @@ class Explorer:
         if "inert" in state:  # checkpoints from before tree.inert_try_rate: nothing learnt yet
             self._stepped_any, self._moved_any = (row.copy() for row in state["inert"])
             self._skipped = [np.asarray(nodes).tolist() for nodes in state.get("skipped", self._skipped)]
-            self._pending = np.asarray(state.get("pending", self._pending), np.int64).tolist()
+            self._pending = deque(np.asarray(state.get("pending", list(self._pending)), np.int64).tolist())
 
 
 class _ZeroQ:

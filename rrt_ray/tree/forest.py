@@ -146,13 +146,15 @@ class Forest:
         if self.tried[node].all():
             self._invalidate(node)
 
-    def reopen(self, nodes: np.ndarray, features: np.ndarray) -> None:
+    def reopen(self, nodes: np.ndarray, features: np.ndarray) -> np.ndarray:
         """Nodes given an untried action again (tree.inert_try_rate: a skipped action turned out to move a state):
-        each is keyed with its feature where it is valid now, and the search index is rebuilt."""
+        each is keyed with its feature where it is valid now, and the search index is rebuilt. Returns the nodes
+        now valid."""
         valid = ~(self.terminated[nodes] | self.truncated[nodes] | self.tried[nodes].all(axis=1) | self.revisit[nodes])
         for i, feature in zip(nodes[valid].tolist(), features[valid]):
             self._set_key(i, feature)
         self.index.reset()
+        return nodes[valid]
 
     # -- search ------------------------------------------------------------------------------
     def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:

@@ -301,6 +301,6 @@ def test_nodes_given_back_an_action_start_the_next_rollouts(mg):
     first = ex._pending[0]
     twin = _inert_explorer("MiniGrid-FourRooms-v0", 0.0, 2000)
     twin.set_state(ex.get_state())
-    assert twin._pending == ex._pending and twin._skipped == ex._skipped
+    assert list(twin._pending) == list(ex._pending) and twin._skipped == ex._skipped
     ex._start_rollouts(1)
     assert len(ex._active) == 1 and ex._active[0][0] == first and first not in ex._pending
