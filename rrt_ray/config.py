@@ -434,14 +434,14 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def grid_overlay(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+def grid_overlay(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any] | None:
     """The dotted keys of `on_grid_observation` to apply (those no override sets), where the env has a grid
-    observation; {} elsewhere. The overlay is checked as a config of its own either way, so a typo in it is
-    refused on every env."""
+    observation; None where there is no overlay to apply (none given, or no grid). The overlay is checked as a
+    config of its own either way, so a typo in it is refused on every env."""
     run = data.get("run")
     overlay = run.get("on_grid_observation") if isinstance(run, dict) else None
     if not overlay:
-        return {}
+        return None
     if not isinstance(overlay, dict) or not all(isinstance(v, dict) for v in overlay.values()):
         raise ConfigError(f"run.on_grid_observation={overlay!r}: must map sections to keys, e.g. "
                           f"{{network: {{input_features: egocentric}}}}")
@@ -452,7 +452,7 @@ def grid_overlay(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, A
     except ValidationError as err:
         raise ConfigError(f"run.on_grid_observation.{_format_error(err)}") from None
     if not _env_spec(data).grid_observation:
-        return {}
+        return None
     flat = {f"{section}.{key}": value for section, keys in overlay.items() for key, value in keys.items()}
     given = {key for key in overrides} | {f"{key}.{k}" for key, v in overrides.items() if isinstance(v, dict) for k in v}
     return {key: value for key, value in flat.items() if key not in given}
@@ -489,10 +489,9 @@ def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) 
     for key, value in (overrides or {}).items():
         _set_dotted(data, key, value)
     applied = grid_overlay(data, overrides or {})
-    for key, value in applied.items():
-        _set_dotted(data, key, value)
-    if applied or (isinstance(data.get("run"), dict) and data["run"].get("on_grid_observation")
-                   and _env_spec(data).grid_observation):
+    if applied is not None:
+        for key, value in applied.items():
+            _set_dotted(data, key, value)
         data["run"]["on_grid_observation"] = {}  # applied: the saved config holds the outcome, so a resume cannot redo it
     for key, value in budget_sizes(data).items():  # written out: the saved config says what ran
         _set_dotted(data, key, value)
@@ -500,7 +499,7 @@ def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) 
         cfg = Config.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_error(err)) from None
-    cfg._grid_overlay = applied
+    cfg._grid_overlay = applied or {}
     _check_cross_fields(cfg)
     return cfg
 

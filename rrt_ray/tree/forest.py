@@ -150,7 +150,7 @@ class Forest:
         """Nodes given an untried action again (tree.inert_try_rate: a skipped action turned out to move a state):
         each is keyed with its feature where it is valid now, and the search index is rebuilt. Returns the nodes
         now valid."""
-        valid = ~(self.terminated[nodes] | self.truncated[nodes] | self.tried[nodes].all(axis=1) | self.revisit[nodes])
+        valid = self._valid(nodes)
         for i, feature in zip(nodes[valid].tolist(), features[valid]):
             self._set_key(i, feature)
         self.index.reset()
@@ -159,8 +159,11 @@ class Forest:
     # -- search ------------------------------------------------------------------------------
     def valid_mask(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         stop = self.n_nodes if stop is None else stop
-        s = slice(start, stop)
-        return ~(self.terminated[s] | self.truncated[s] | self.tried[s].all(axis=1) | self.revisit[s])
+        return self._valid(slice(start, stop))
+
+    def _valid(self, idx) -> np.ndarray:
+        """The module docstring's validity of the nodes `idx` (a slice or an index array)."""
+        return ~(self.terminated[idx] | self.truncated[idx] | self.tried[idx].all(axis=1) | self.revisit[idx])
 
     def scores(self, target_feature: np.ndarray) -> np.ndarray:
         """Every node's float32 score against the target (the exact scan's; invalid nodes ~ -1e30)."""
