@@ -198,12 +198,18 @@ class TreeConfig(_Section):
     """one = each rollout step tries one untried action (the paper); all = every untried action of the node,
     each from the restored state and counted as an env step (counterfactual actions for the learner)"""
     inert_try_rate: float = Field(default=1.0, ge=0, le=1)
-    """tree.expand = all: the chance that a node tries an action which has never changed a state in this forest
-    (every child it made equals its parent: MiniGrid's done, or pickup in a grid with nothing to pick up);
-    1 = every untried action (no skipping). Once an action changes any state it is tried everywhere again, so a
-    rare but real effect (a key picked up) is found at this rate and then kept. An action left untried is marked
-    tried without an env step: the graph gives it the pessimistic leaf value. No effect where every action
-    moves the state (the paper envs)"""
+    """tree.expand = all: the chance that a node tries an inert action (tree.inert_actions: one the env declares
+    can never change its state, such as MiniGrid's done, or else one that has never changed a state in this
+    forest); 1 = every untried action (no skipping). A learnt one that changes any state is tried everywhere
+    again, so a rare but real effect (a key picked up) is found at this rate and then kept. An action left
+    untried is marked tried without an env step: the graph gives it the pessimistic leaf value. No effect where
+    every action moves the state (the paper envs)"""
+    inert_actions: Literal["declared", "learnt"] = "declared"
+    """which actions tree.inert_try_rate applies to: declared = those the env's adapter declares can never change
+    its state (its `inert_actions`: MiniGrid's done, and pickup, drop and toggle in FourRooms, which holds no
+    object), every other action tried at every node; where an adapter declares none, as learnt. learnt = those
+    stepped in this forest that never changed a state (a rare effect gated behind another, a door that opens only
+    with the key in hand, may then be skipped long before it is found)"""
     revisits: Literal["expand", "skip"] = "expand"
     """a child whose exact hidden state the forest already holds: expand = a node like any other (the paper);
     skip = kept as a transition, never expanded, and its rollout ends there (a graph search's closed set: in a

@@ -38,7 +38,7 @@ from rrt_ray.errors import ConfigError
 SEED_HIGH = 1_000_000.0
 """bound of the seed coordinate: training resets draw seeds below eval.seed_base (1,000,000)"""
 DIR_VEC = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])  # MiniGrid's DIR_TO_VEC: right, down, left, up
-LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE = range(6)
+LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE, DONE = range(7)
 WALL, GOAL, DOOR, KEY = (OBJECT_TO_IDX[k] for k in ("wall", "goal", "door", "key"))
 MAX_LAYOUTS = 100_000  # cached seeds; past this the cache starts again (a FourRooms seed is ~2 KB)
 
@@ -87,6 +87,9 @@ class MiniGridRestorable(GymnasiumRestorable):
         self.max_steps = int(self.env.max_steps)  # MiniGrid's own limit: its reward is scaled by it
         self.max_episode_steps = int(max_episode_steps or self.max_steps)
         self.n_actions = int(self.env.action_space.n)
+        # actions MiniGrid's step applies to no state here (tree.inert_actions: declared): done everywhere; in
+        # FourRooms, whose grid holds only walls and the goal, pickup, drop and toggle too (_dynamics_many's rules)
+        self.inert_actions = (DONE,) if self.keyed else (PICKUP, DROP, TOGGLE, DONE)
         self.channels = 7 if self.keyed else 3
         self.obs_dim = (w - 2) * (h - 2) * self.channels + 4 + int(self.keyed)
         # network.input_features egocentric: every channel but the agent's, centred on it (carrying stays as is)

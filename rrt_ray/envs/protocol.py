@@ -151,12 +151,17 @@ class GymnasiumRestorable:
     step for B states at once in numpy, equal to Gymnasium's. When an adapter defines it, `batched`
     is True and tree.rollout_batch > 1 steps its B rollouts with one `step_many` call; without it
     (or with reward shaping) the tree steps them one at a time. The evaluator always uses `step_from`.
+
+    Optional: `inert_actions`, the actions that by the env's rules can never change its hidden state (a no-op
+    such as MiniGrid's done); tree.inert_try_rate then tries those at its rate and every other action always.
+    None (the default): not known, the tree learns them (tree.inert_actions).
     """
 
     id: str = ""
     state_dim: int = 0
     default_low: tuple[float, ...] = ()
     default_high: tuple[float, ...] = ()
+    inert_actions: tuple[int, ...] | None = None
 
     def __init__(
         self,
@@ -436,6 +441,15 @@ class RestorableWrapper(GymnasiumRestorable):
     def __init__(self, env_id: str, **kw):
         self.id = env_id
         super().__init__(**kw)
+        declared = getattr(self.env, "inert_actions", None)  # optional: the env's own no-ops
+        if declared is not None:
+            try:
+                self.inert_actions = tuple(int(a) for a in declared)
+            except (TypeError, ValueError):
+                self.inert_actions = None
+            if self.inert_actions is None or not all(0 <= a < self.n_actions for a in self.inert_actions):
+                raise ConfigError(f"env.id={self.id!r}: {type(self.env).__name__}.inert_actions={declared!r}: "
+                                  f"must be action indices in 0..{self.n_actions - 1}")
 
     def _adopt(self, env):
         missing = [name for name in self.required if not hasattr(env, name)]

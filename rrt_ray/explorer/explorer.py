@@ -8,7 +8,8 @@
                      (tree.revisits = skip: also at a state the forest already held)
                      (tree.expand = all: also try every other untried action from the same restored
                       state, each a counted env step, then go on from the sampled action's child;
-                      tree.inert_try_rate < 1: an action that never moved a state is tried at that rate)
+                      tree.inert_try_rate < 1: an inert action, one the env declares can never change its
+                      state or else one that never did in this forest, is tried at that rate)
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ class Explorer:
         self._cosine = tree_cfg.metric == "cosine_softmax_q"
         self._expand_all = tree_cfg.expand == "all"
         self._inert_rate = float(tree_cfg.inert_try_rate)
+        declared = getattr(self.env, "inert_actions", None) if tree_cfg.inert_actions == "declared" else None
+        # the env's own no-ops (nothing to find, nothing to give back), or None: learnt from the children's states
+        self._declared = None if declared is None else np.isin(np.arange(self.env.n_actions), declared)
         self._stepped_any = np.zeros(self.env.n_actions, bool)  # per action: made a child in this forest
         self._moved_any = np.zeros(self.env.n_actions, bool)  # per action: made a child unlike its parent
         self._skipped: list[list[int]] = [[] for _ in range(self.env.n_actions)]  # per inert action: nodes that skipped it
@@ -199,7 +203,7 @@ class Explorer:
         step_kernels.embed(self.q(res.obs), res.state, self._temperature, self._cosine, self.low, self._span,
                            probs, feats)
         found = None
-        if self._inert_rate < 1:  # an action that moved any state is never skipped again
+        if self._inert_rate < 1 and self._declared is None:  # an action that moved any state is never skipped again
             self._stepped_any[actions] = True
             moved = np.zeros_like(self._moved_any)
             moved[actions[(res.state != forest.state[nodes]).any(axis=1)]] = True
@@ -216,16 +220,18 @@ class Explorer:
         return len(nodes)
 
     def _skip_inert(self, node: int, acts: list[int], action: int) -> tuple[list[int], int]:
-        """tree.inert_try_rate: keep each inert action (stepped before, never moved a state) with that chance,
-        mark the others tried with no env step. Returns the kept actions, the rollout's own first (the sampled
-        one if kept, else one drawn from the guide's probabilities over the kept), and -1 as the rollout's
-        action when none is kept."""
-        inert = self._stepped_any & ~self._moved_any
+        """tree.inert_try_rate: keep each inert action (declared by the env, or else stepped before and never moved
+        a state) with that chance, mark the others tried with no env step. Returns the kept actions, the rollout's
+        own first (the sampled one if kept, else one drawn from the guide's probabilities over the kept), and -1
+        as the rollout's action when none is kept."""
+        learnt = self._declared is None
+        inert = self._stepped_any & ~self._moved_any if learnt else self._declared
         kept = [a for a in acts if not inert[a] or self.rng.random() < self._inert_rate]
         for a in acts:
             if a not in kept:
                 self.forest.mark_tried(node, a)
-                self._skipped[a].append(node)
+                if learnt:  # a declared one never moves: nothing to give back
+                    self._skipped[a].append(node)
         if not kept:
             return kept, -1
         if action not in kept:

@@ -134,12 +134,15 @@ def test_inert_actions_benchmark_runs():
     the inert actions (rate 0) leaves fewer children equal to their parent than stepping them all (rate 1)."""
     pytest.importorskip("minigrid")
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/inert_actions.py"), "--steps", "3000",
-                           "--rates", "1", "0"], capture_output=True, text=True, timeout=300)
+                           "--rates", "1", "0", "--inert-actions", "declared", "learnt"],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    rows = [line.split("|")[1:-1] for line in proc.stdout.splitlines() if line.startswith(("| 1 |", "| 0 |"))]
-    assert [r[0].strip() for r in rows] == ["1", "0"] and all(r[1].strip() == "3,000" for r in rows)
-    loops = [float(r[5].strip().rstrip("%")) for r in rows]
-    assert loops[1] < loops[0]
+    rows = [line.split("|")[1:-1] for line in proc.stdout.splitlines() if line.startswith(("| declared |", "| learnt |"))]
+    assert [(r[0].strip(), r[1].strip()) for r in rows] == [("declared", "1"), ("declared", "0"), ("learnt", "1"),
+                                                            ("learnt", "0")]
+    assert all(r[2].strip() == "3,000" for r in rows)
+    loops = [float(r[6].strip().rstrip("%")) for r in rows]
+    assert loops[1] < loops[0] and loops[3] < loops[2]  # (forward into a wall is the one self-loop left)
 
 
 def test_tree_growth_benchmark_runs():

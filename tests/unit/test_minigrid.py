@@ -202,8 +202,10 @@ def test_render_refuses_an_env_whose_policy_sees_the_adapters_observation(tmp_pa
 
 
 def _inert_explorer(env_id, rate, n, seed=0, **tree):
+    """An explorer that learns which actions are inert (tree.inert_actions learnt) unless told otherwise."""
     from rrt_ray.explorer import Explorer
 
+    tree = {"inert_actions": "learnt", **tree}
     cfg = Config(env={"id": env_id}, tree=dict(metric="euclidean_state", expand="all", revisits="skip", n_samples=n,
                                                  n_roots=2, inert_try_rate=rate, **tree))
     return Explorer(env_cfg=cfg.env, tree_cfg=cfg.tree, seed=seed, weights=None)
@@ -304,3 +306,39 @@ def test_nodes_given_back_an_action_start_the_next_rollouts(mg):
     assert list(twin._pending) == list(ex._pending) and twin._skipped == ex._skipped
     ex._start_rollouts(1)
     assert len(ex._active) == 1 and ex._active[0][0] == first and first not in ex._pending
+
+
+def test_declared_inert_actions_are_minigrids_own_no_ops(mg):
+    """The adapter's inert_actions change no state under MiniGrid's own step (FourRooms: pickup, drop, toggle,
+    done; DoorKey: done), from every state of a grown forest; each other action changes some of them."""
+    for env_id, declared in (("MiniGrid-FourRooms-v0", (3, 4, 5, 6)), ("MiniGrid-DoorKey-5x5-v0", (6,))):
+        ex = _inert_explorer(env_id, 1.0, 3000)
+        ex.grow(3000)
+        assert ex.env.inert_actions == declared
+        f = ex.forest
+        for node in range(0, f.n_nodes, 7):
+            for a in declared:
+                res = ex.env.step_from(f.state[node], int(f.elapsed[node]), a)
+                np.testing.assert_array_equal(res.state, f.state[node])
+        kids = np.flatnonzero(f.parent[: f.n_nodes] >= 0)
+        moved = (f.state[kids] != f.state[f.parent[kids]]).any(axis=1)
+        assert set(np.unique(f.action[kids][moved]).tolist()) == set(range(7)) - set(declared)
+
+
+def test_declared_inert_actions_skip_only_those_and_nothing_is_learnt(mg):
+    """tree.inert_actions declared (the default): DoorKey-8x8 at rate 0 never steps done, and steps pickup, drop
+    and toggle at every expanded node, so the rare door toggle cannot be skipped before it is found; nothing is
+    tracked or given back. FourRooms at rate 0 never steps its four no-ops."""
+    ex = _inert_explorer("MiniGrid-DoorKey-8x8-v0", 0.0, 20000, inert_actions="declared")
+    ex.grow(20000)
+    f, n = ex.forest, ex.forest.n_nodes
+    kids = np.flatnonzero(f.parent[:n] >= 0)
+    has_child = np.zeros((n, f.n_actions), bool)
+    has_child[f.parent[kids], f.action[kids]] = True
+    assert not has_child[:, 6].any() and f.tried[:n, 6][f.tried[:n, :6].any(axis=1)].all()
+    assert not (f.tried[:n, :6] & ~has_child[:, :6]).any()  # tried = stepped, for every other action
+    assert not ex._stepped_any.any() and not any(ex._skipped) and not ex._pending
+    rooms = _inert_explorer("MiniGrid-FourRooms-v0", 0.0, 3000, inert_actions="declared")
+    rooms.grow(3000)
+    np.testing.assert_array_equal(_children_by_action(rooms.forest)[3:], [0, 0, 0, 0])
+    assert len(rooms.forest.transitions(0)) == 3000 == rooms.env_steps

@@ -347,3 +347,16 @@ def test_every_example_config_validates(name, monkeypatch):
     monkeypatch.syspath_prepend(str(EXAMPLES))
     cfg = load_config(str(EXAMPLES / name))
     assert registry.get_spec(cfg.env.id).id == cfg.env.id.split(":")[-1]
+
+
+def test_hooks_route_reads_the_envs_declared_inert_actions(plugin, monkeypatch):
+    """An env class's own `inert_actions` reaches the tree (tree.inert_actions declared); a bad one is one line."""
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    plugin("rooms_noop", "import gymnasium as gym\nfrom rooms_env import FourRooms\n"
+                         "class Noop(FourRooms):\n    inert_actions = (3,)\n"
+                         "class Bad(FourRooms):\n    inert_actions = (4,)\n"
+                         "gym.register(id='RoomsNoop-v0', entry_point=Noop, max_episode_steps=20)\n"
+                         "gym.register(id='RoomsBad-v0', entry_point=Bad, max_episode_steps=20)\n")
+    assert registry.make_env(build_config({"env": {"id": "rooms_noop:RoomsNoop-v0"}}).env).inert_actions == (3,)
+    msg = one_line_error("rooms_noop:RoomsBad-v0")
+    assert "Bad.inert_actions=(4,): must be action indices in 0..3" in msg
