@@ -19,12 +19,10 @@
 # way (the whole-grid planes: no MLP acts in a FourRooms layout it never saw, even from exact labels); graph targets
 # alone (the TD half of the max ratchets Q up to 15-40 where no return exceeds 1); a large-margin loss on the
 # graph's best actions, every tied one alike (regressing values does not rank actions whose gap is ~1 % of a
-# value), whose margin the episode memory also charges per repeat; and actions that never moved a state are tried
-# at 1 node in 8 (4 of FourRooms' 7 actions change nothing: the forest then grows in 28 layouts instead of 16;
-# one that moves a state after all, DoorKey's pickup, is given back to every node that skipped it, first in line).
-# Seeds 0-1 (validation), test success: FourRooms 0.78 / 0.95, DoorKey-8x8 0.98 / 1.00 (both before skipped actions
-# were given back); DoorKey-5x5 1.00 / 1.00
-# (without the inert actions' rate).
+# value), whose margin the episode memory also charges per repeat; and the actions the adapter declares can never
+# change a state (tree.inert_actions: declared) are tried at 1 node in 8 (4 of FourRooms' 7 actions change
+# nothing: the forest then grows in 28 layouts instead of 16), every other action at every node (a rule learnt
+# from the forest instead skipped DoorKey's door toggle before it first opened a door: docs/learning.md item 16).
 run:
   name: default
   seed: 0
