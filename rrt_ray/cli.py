@@ -131,7 +131,7 @@ def _run(args) -> int:
         run_dir = _resume_folder(args.resume)
         saved = run_dir / "config.yaml"
         try:
-            cfg = load_config(saved, args.overrides)
+            cfg = load_config(saved, args.overrides, saved_run=True)
         except ConfigError as err:  # a torn run config: say which file, so it can be restored
             raise ConfigError(str(err) if str(saved) in str(err) else f"--resume {args.resume!r}: {saved}: {err}") \
                 from None

@@ -490,6 +490,21 @@ def drop_retired(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
+ADDED = {("tree", "inert_actions", "inert_try_rate"): "learnt"}
+"""Fields a later version added whose default changes what a run does, each with the field every config.yaml saved
+before then holds and the value those runs ran with: a resume of one continues as it started."""
+
+
+def as_it_ran(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved run config with each ADDED field it predates set to the value it ran with (a copy)."""
+    data = copy.deepcopy(data)
+    for (section, name, older), value in ADDED.items():
+        part = data.get(section)
+        if isinstance(part, dict) and older in part and name not in part:
+            part[name] = value
+    return data
+
+
 def build_config(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> Config:
     data = drop_retired(data)
     for key, value in (overrides or {}).items():
@@ -639,14 +654,18 @@ def read_yaml(path: str | Path, what: str) -> Any:
         raise ConfigError(f"{what}: {path} is not valid YAML ({problem}{at})") from None
 
 
-def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Config:
-    """Load a config file, or a shipped config by name (see `resolve_config`), with overrides."""
+def load_config(path: str | Path, overrides: list[str] | dict[str, Any] | None = None, *,
+                saved_run: bool = False) -> Config:
+    """Load a config file, or a shipped config by name (see `resolve_config`), with overrides. saved_run: a run
+    folder's own config.yaml (a resume): fields added since it was written take the value it ran with (ADDED)."""
     path = resolve_config(path)
     data = read_yaml(path, "config")
     if data is None:
         raise ConfigError(f"config: {path} is empty (give the sections to set; an explicit `{{}}` runs every default)")
     if not isinstance(data, dict):
         raise ConfigError(f"config: {path} must hold a mapping of sections, got {type(data).__name__}")
+    if saved_run:
+        data = as_it_ran(data)
     if isinstance(overrides, list):
         overrides = dict(parse_override(o) for o in overrides)
     return build_config(data, overrides)

@@ -174,3 +174,19 @@ def test_a_retired_field_loads_at_the_value_that_left_it_alone_and_is_refused_at
     path.write_text(yaml.safe_dump(saved))
     with pytest.raises(ConfigError, match=r"^eval\.forest_resolution: unknown key"):
         load_config(path)
+
+
+def test_a_resumed_run_config_from_before_tree_inert_actions_keeps_the_rule_it_ran_with(tmp_path):
+    """A config.yaml saved before tree.inert_actions existed ran the learnt rule: a resume (saved_run) keeps it;
+    the same file as a new config gets today's default, and a saved value is kept as it is."""
+    from rrt_ray.config import Config
+
+    data = Config(tree={"expand": "all", "inert_try_rate": 0.125}).to_dict()
+    del data["tree"]["inert_actions"]
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert load_config(path, saved_run=True).tree.inert_actions == "learnt"
+    assert load_config(path).tree.inert_actions == "declared"
+    data["tree"]["inert_actions"] = "declared"
+    path.write_text(yaml.safe_dump(data))
+    assert load_config(path, saved_run=True).tree.inert_actions == "declared"
