@@ -23,6 +23,7 @@
 # change a state (tree.inert_actions: declared) are tried at 1 node in 8 (4 of FourRooms' 7 actions change
 # nothing: the forest then grows in 28 layouts instead of 16), every other action at every node (a rule learnt
 # from the forest instead skipped DoorKey's door toggle before it first opened a door: docs/learning.md item 16).
+# Seeds 0-1 (validation), test success: FourRooms 0.93 / 0.91, DoorKey-8x8 0.96 / 1.00, DoorKey-5x5 1.00 / 1.00.
 run:
   name: default
   seed: 0
