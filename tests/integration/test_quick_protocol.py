@@ -22,3 +22,30 @@ def test_quick_cartpole_protocol_learns(tmp_path):
     assert arms["rrt"]["env_steps"] == cfg.guide.pool_size + cfg.tree.n_samples
     assert arms["dqn"]["eval_return_mean"] >= 3 * RANDOM_POLICY_RETURN, arms["dqn"]
     assert json.loads((run_dir / "summary.json").read_text())["arms"].keys() == arms.keys()
+
+
+def test_robustify_phase_counts_its_steps_and_trains_on_forest_and_episodes(tmp_path):
+    """robustify.share: the tree gets the rest of the budget, the phase's episodes join the forest's pool
+    (the saved buffer holds both), its updates follow the offline ones at the same rate per step, and every
+    env step of both phases is counted in the arm's total."""
+    import numpy as np
+
+    cfg = load_config("configs/best/default.yaml", {
+        "env.id": "CartPole-v1", "run.env_steps": 600, "robustify.share": 0.25, "run.arms": ["rrt"],
+        "learner.updates": 40, "learner.eval_every": 10, "learner.batch_size": 64, "network.hidden": [32],
+        "eval.episodes": 3, "eval.validation_episodes": 2, "run.progress": False})
+    run_dir, summary = run(cfg, tmp_path / "robust")
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps_by_phase"] == {"tree": 450, "robustify": 150}
+    assert arm["env_steps"] == 600
+    assert arm["updates"] == 40 + round(40 * 150 / 450)
+    import csv
+
+    rows = [r for r in csv.DictReader(open(run_dir / "evaluations.csv")) if r["phase"] == "robust"]
+    assert [int(float(r["updates"])) for r in rows] == [50, 53]  # every eval_every of the phase's, and its last
+    assert int(float(rows[-1]["env_steps"])) == 600
+    buffer = np.load(run_dir / "buffers" / "rrt.npz")
+    assert len(buffer["obs"]) == 600
+    # the phase's episodes start from env resets (CartPole: every state coordinate within 0.05 of zero)
+    episodes = buffer["obs"][450:]
+    assert np.all(np.abs(episodes[0]) <= 0.05)
