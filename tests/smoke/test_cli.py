@@ -107,6 +107,25 @@ def test_search_options_run_end_to_end(tmp_path):
     assert tree["tree/transitions"] == 100
 
 
+def test_cartpole_failures_benchmark_reads_a_run(tiny_run):
+    """benchmarks/cartpole_failures.py on the tiny run: every test episode is played, each failure has a cause,
+    and the buffer's terminations split into the two causes."""
+    import numpy as np
+
+    proc, out = tiny_run
+    assert proc.returncode == 0, proc.stderr
+    bench = subprocess.run([sys.executable, str(ROOT / "benchmarks/cartpole_failures.py"), str(out), "--arm", "dqn",
+                            "--json"], capture_output=True, text=True, timeout=300)
+    assert bench.returncode == 0, bench.stderr
+    got = json.loads(bench.stdout)
+    assert got["arm"] == "dqn" and got["episodes"] == 3 and len(got["failures"]) <= 3
+    assert all(f["cause"] in ("track", "pole") and f["step"] >= 1 for f in got["failures"])
+    buffer = np.load(out / "buffers" / "dqn.npz")
+    b = got["buffer"]
+    assert b["transitions"] == len(buffer["obs"])
+    assert b["terminated_by_track"] + b["terminated_by_pole"] == int(buffer["terminated"].sum()) > 0
+
+
 def test_ideal_pool_benchmark_runs(tmp_path):
     """benchmarks/ideal_pool.py (the data-or-learner diagnostic) end to end at a tiny size."""
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ideal_pool.py"), str(ROOT / "configs/best/mountaincar.yaml"),
