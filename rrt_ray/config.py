@@ -307,8 +307,12 @@ class RobustifyConfig(_Section):
     """env steps of the phase (counted in the rrt arm's); derived from robustify.share where run.env_steps is set"""
     epsilon: float = Field(default=0.05, ge=0, le=1)
     """the collection's exploration rate (the dqn arm's final epsilon by default)"""
+    learn: Literal["retrain", "finetune"] = "retrain"
+    """retrain = the episodes are collected by the frozen snapshot, then a fresh learner trains offline on forest
+    and episodes together (learner.updates, graph values over both); finetune = the snapshot keeps learning as
+    the episodes come (robustify.updates spread over them; the episodes on plain TD)"""
     updates: Optional[int] = Field(default=None, ge=1)
-    """gradient updates spread over the phase's steps; None = the offline phase's rate per tree step
+    """finetune: gradient updates spread over the phase's steps; None = the offline phase's rate per tree step
     (learner.updates * env_steps / tree.n_samples)"""
 
 
@@ -584,9 +588,10 @@ def _check_cross_fields(cfg: Config) -> None:
     if r.env_steps > 0 and cfg.run.mode != "paper":
         raise ConfigError(f"robustify.env_steps={r.env_steps}: a phase of run.mode='paper' (got {cfg.run.mode!r}; "
                           f"online mode's learner already collects as it learns): set it to 0")
-    if r.env_steps > 0 and cfg.learner.target == "graph":
-        raise ConfigError(f"robustify.env_steps={r.env_steps}: the phase's own episodes have no graph value; needs "
-                          f"learner.target 'td_graph_bound' (TD where the graph has none) or 'td' (got 'graph')")
+    if r.env_steps > 0 and r.learn == "finetune" and cfg.learner.target == "graph":
+        raise ConfigError(f"robustify.learn='finetune': the episodes it learns from as they come have no graph value; "
+                          f"needs learner.target 'td_graph_bound' (TD where the graph has none) or 'td' (got 'graph'), "
+                          f"or robustify.learn 'retrain'")
     if cfg.learner.target == "graph" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: in run.mode='online' the newest transitions have "
                           f"no graph value yet; use 'td_graph_bound' (TD where the graph has none) or 'td'")

@@ -58,7 +58,7 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     rng = np.random.default_rng(ctx.seeds.minibatch)
     t0 = time.perf_counter()
     graph = graph_targets(ctx, learner, data)
-    forest = ctx.cfg.eval.forest_policy and graph is not None and phase == "fresh"
+    forest = ctx.cfg.eval.forest_policy and graph is not None and phase in ("fresh", "robust")
 
     def evaluate(metrics=None) -> None:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
@@ -106,15 +106,43 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest)
     fresh = ctx.new_learner()
     rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()))
-    buffer = forest
-    if cfg.robustify.env_steps > 0:
+    buffer, updates = forest, fresh.updates
+    if cfg.robustify.env_steps > 0 and cfg.robustify.learn == "finetune":
         # (d) its best snapshot collects episodes of its own policy and trains on forest and episodes together
         more, buffer = robustify(ctx, fresh, forest, env_steps=sum(phases.values()))
         rows += more
         phases["robustify"] = cfg.robustify.env_steps
-    return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
+        updates = fresh.updates
+    elif cfg.robustify.env_steps > 0:
+        # (d) its best snapshot's own episodes join the forest; a fresh learner trains on both
+        episodes = own_episodes(ctx, fresh)
+        phases["robustify"] = len(episodes)
+        buffer = Transitions.concatenate([forest, episodes])
+        robust = ctx.new_learner()
+        rows += train_offline(ctx, "rrt", "robust", robust, buffer, cfg.learner.updates,
+                              env_steps=sum(phases.values()))
+        updates = fresh.updates + robust.updates
+    return ArmResult(rows=rows, env_steps_by_phase=phases, updates=updates, wall_s=time.perf_counter() - t0,
                      extra={"tree": merge_stats(tree_stats), **extra, "buffer": buffer,
                             "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
+
+
+def own_episodes(ctx: Context, learner: DQNLearner) -> Transitions:
+    """robustify.env_steps of epsilon-greedy episodes from env resets, acted by the learner's best-validation
+    snapshot (without validation seeds, its final one), frozen."""
+    kept = ctx.kept.get("rrt:fresh")
+    version, weights = (0, kept["weights"]) if kept is not None else learner.get_weights()
+    collect_seed = ctx.seeds.robustify.spawn(1)[0]
+    chunk = ctx.cfg.explorer.grow_chunk
+    parts, total = [], ctx.cfg.robustify.env_steps
+    with make_pool("epsilon_greedy", ctx.cfg, [collect_seed], weights=weights, version=version,
+                   on_restart=ctx.restart_events.append) as collector, ctx.bar(total, "rrt:robustify") as bar:
+        collector.call("set_epsilon", ctx.cfg.robustify.epsilon)
+        for start in range(0, total, chunk):
+            k = min(chunk, total - start)
+            parts.append(collector.grow(k))
+            bar.update(k)
+    return Transitions.concatenate(parts)
 
 
 def robustify(ctx: Context, learner: DQNLearner, forest: Transitions, env_steps: int) -> tuple[list[dict], Transitions]:

@@ -24,28 +24,50 @@ def test_quick_cartpole_protocol_learns(tmp_path):
     assert json.loads((run_dir / "summary.json").read_text())["arms"].keys() == arms.keys()
 
 
-def test_robustify_phase_counts_its_steps_and_trains_on_forest_and_episodes(tmp_path):
-    """robustify.share: the tree gets the rest of the budget, the phase's episodes join the forest's pool
-    (the saved buffer holds both), its updates follow the offline ones at the same rate per step, and every
-    env step of both phases is counted in the arm's total."""
+ROBUST = {"env.id": "CartPole-v1", "run.env_steps": 600, "robustify.share": 0.25, "run.arms": ["rrt"],
+          "learner.updates": 40, "learner.eval_every": 10, "learner.batch_size": 64, "network.hidden": [32],
+          "eval.episodes": 3, "eval.validation_episodes": 2, "run.progress": False}
+
+
+def _robust_rows(run_dir):
+    import csv
+
+    with open(run_dir / "evaluations.csv") as f:
+        return [r for r in csv.DictReader(f) if r["phase"] == "robust"]
+
+
+def _episodes_follow_the_forest(run_dir, tree_steps: int, total: int) -> None:
     import numpy as np
 
-    cfg = load_config("configs/best/default.yaml", {
-        "env.id": "CartPole-v1", "run.env_steps": 600, "robustify.share": 0.25, "run.arms": ["rrt"],
-        "learner.updates": 40, "learner.eval_every": 10, "learner.batch_size": 64, "network.hidden": [32],
-        "eval.episodes": 3, "eval.validation_episodes": 2, "run.progress": False})
+    buffer = np.load(run_dir / "buffers" / "rrt.npz")
+    assert len(buffer["obs"]) == total
+    # the phase's episodes start from an env reset (CartPole: every state coordinate within 0.05 of zero)
+    assert np.all(np.abs(buffer["obs"][tree_steps]) <= 0.05)
+
+
+def test_robustify_retrain_counts_its_steps_and_trains_a_fresh_learner_on_forest_and_episodes(tmp_path):
+    """robustify.share (learn: retrain): the tree gets the rest of the budget; the best snapshot's episodes join
+    the forest's pool (the saved buffer holds both) and a fresh learner trains on it for learner.updates; every
+    env step of both phases is counted in the arm's total."""
+    cfg = load_config("configs/best/default.yaml", ROBUST)
     run_dir, summary = run(cfg, tmp_path / "robust")
     arm = summary["arms"]["rrt"]
     assert arm["env_steps_by_phase"] == {"tree": 450, "robustify": 150}
-    assert arm["env_steps"] == 600
-    assert arm["updates"] == 40 + round(40 * 150 / 450)
-    import csv
+    assert arm["env_steps"] == 600 and arm["updates"] == 80
+    rows = _robust_rows(run_dir)
+    assert [int(float(r["updates"])) for r in rows] == [0, 10, 20, 30, 40]  # a learner of its own, from update 0
+    assert {int(float(r["env_steps"])) for r in rows} == {600}
+    _episodes_follow_the_forest(run_dir, 450, 600)
 
-    rows = [r for r in csv.DictReader(open(run_dir / "evaluations.csv")) if r["phase"] == "robust"]
+
+def test_robustify_finetune_continues_the_snapshot_at_the_offline_rate(tmp_path):
+    """learn: finetune: the snapshot keeps learning as the episodes come, at the offline phase's updates per step."""
+    cfg = load_config("configs/best/default.yaml", {**ROBUST, "robustify.learn": "finetune"})
+    run_dir, summary = run(cfg, tmp_path / "robust")
+    arm = summary["arms"]["rrt"]
+    assert arm["env_steps_by_phase"] == {"tree": 450, "robustify": 150}
+    assert arm["updates"] == 40 + round(40 * 150 / 450)
+    rows = _robust_rows(run_dir)
     assert [int(float(r["updates"])) for r in rows] == [50, 53]  # every eval_every of the phase's, and its last
     assert int(float(rows[-1]["env_steps"])) == 600
-    buffer = np.load(run_dir / "buffers" / "rrt.npz")
-    assert len(buffer["obs"]) == 600
-    # the phase's episodes start from env resets (CartPole: every state coordinate within 0.05 of zero)
-    episodes = buffer["obs"][450:]
-    assert np.all(np.abs(episodes[0]) <= 0.05)
+    _episodes_follow_the_forest(run_dir, 450, 600)

@@ -118,8 +118,10 @@ def test_robustify_share_takes_its_steps_from_the_tree_and_refuses_what_it_canno
         build_config({"guide": {"pool_size": 0}, "tree": {"metric": "euclidean_state"}, "robustify": {"share": 0.2}})
     with pytest.raises(ConfigError, match=r"^robustify.env_steps=7: conflicts with run.env_steps=5000"):
         build_config({**base, "robustify": {"share": 0.2, "env_steps": 7}})
-    with pytest.raises(ConfigError, match=r"^robustify.env_steps=1000: the phase's own episodes have no graph value"):
-        build_config({**base, "learner": {"target": "graph"}, "robustify": {"share": 0.2}})
+    graph = {**base, "learner": {"target": "graph"}}
+    assert build_config({**graph, "robustify": {"share": 0.2}}).robustify.learn == "retrain"  # graph values over both
+    with pytest.raises(ConfigError, match=r"^robustify.learn='finetune': the episodes it learns from as they come"):
+        build_config({**graph, "robustify": {"share": 0.2, "learn": "finetune"}})
     with pytest.raises(ConfigError, match=r"^robustify.env_steps=1000: a phase of run.mode='paper'"):
         build_config({**base, "run": {"env_steps": 5000, "mode": "online"}, "robustify": {"share": 0.2}})
     with pytest.raises(ConfigError, match=r"^robustify.share=1.0: "):
