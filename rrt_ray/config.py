@@ -294,28 +294,6 @@ class EvalConfig(_Section):
     """the paper's single fixed start for the separately-labelled paper_style figure"""
 
 
-class RobustifyConfig(_Section):
-    """the rrt arm's last phase (paper mode; Go-Explore's robustify step): the forest's learner, from its
-    best-validation snapshot, collects epsilon-greedy episodes from env resets, the states its own policy reaches
-    (a forest grown toward uniform targets rarely holds a long on-policy path: CartPole's holds no episode that
-    ends by the cart leaving the track), and trains on forest and episodes together"""
-
-    share: float = Field(default=0.0, ge=0, lt=1)
-    """the share of run.env_steps this phase takes from the tree (BUDGET_RULE); 0 = no such phase. Needs
-    run.env_steps; without a budget, set robustify.env_steps"""
-    env_steps: int = Field(default=0, ge=0)
-    """env steps of the phase (counted in the rrt arm's); derived from robustify.share where run.env_steps is set"""
-    epsilon: float = Field(default=0.05, ge=0, le=1)
-    """the collection's exploration rate (the dqn arm's final epsilon by default)"""
-    learn: Literal["retrain", "finetune"] = "retrain"
-    """retrain = the episodes are collected by the frozen snapshot, then a fresh learner trains offline on forest
-    and episodes together (learner.updates, graph values over both); finetune = the snapshot keeps learning as
-    the episodes come (robustify.updates spread over them; the episodes on plain TD)"""
-    updates: Optional[int] = Field(default=None, ge=1)
-    """finetune: gradient updates spread over the phase's steps; None = the offline phase's rate per tree step
-    (learner.updates * env_steps / tree.n_samples)"""
-
-
 class ExplorerConfig(_Section):
     """collection: inline or on Ray explorer actors, weight syncs, online mode, restarts"""
 
@@ -348,7 +326,6 @@ class Config(_Section):
     baselines: BaselineConfig = BaselineConfig()
     eval: EvalConfig = EvalConfig()
     explorer: ExplorerConfig = ExplorerConfig()
-    robustify: RobustifyConfig = RobustifyConfig()
     _grid_overlay: dict[str, Any] = PrivateAttr(default_factory=dict)  # the keys build_config applied from it
 
     def to_dict(self) -> dict[str, Any]:
@@ -417,8 +394,7 @@ ROOT_STEPS = 6250
 """tree steps per root where each reset seed draws its own layout: 16 roots at 100,000 (DoorKey-8x8, seeds 0-1,
 validation success of the forest policy 1.00 / 0.98 against 0.68 / 0.84 with one root; docs/learning.md item 11)"""
 
-BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size - robustify.env_steps (run.mode online: "
-               "S - explorer.warmup_steps), robustify.env_steps = round(S * robustify.share); "
+BUDGET_RULE = ("run.env_steps=S: tree.n_samples = S - guide.pool_size (run.mode online: S - explorer.warmup_steps); "
                "baselines.dqn_env_steps = "
                "baselines.fixed_buffer_size = S; learner.updates = clamp(S // 8, 2000, 8000); "
                "learner.eval_every = updates // 20; where each reset seed draws its own layout (MiniGrid), "
@@ -443,21 +419,13 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
         pool = int((data.get(section) or {}).get(key, default)) if isinstance(data.get(section), dict) else default
     except (TypeError, ValueError):
         return {}  # the model's own validation names the bad value
-    try:  # the model's own validation names a bad share; here it only has to be a number
-        share = float((data.get("robustify") or {}).get("share", 0.0)) if isinstance(data.get("robustify"), dict) else 0.0
-    except (TypeError, ValueError):
-        share = 0.0
-    robust = int(round(steps * share)) if 0 < share < 1 else 0
-    if steps - pool - robust < 1:
-        raise ConfigError(f"run.env_steps={steps}: must exceed {what}={pool} plus robustify.share's {robust} steps "
-                          f"(the tree needs steps of its own)")
+    if steps - pool < 1:
+        raise ConfigError(f"run.env_steps={steps}: must exceed {what}={pool} (the tree needs steps of its own)")
     updates = int((data.get("learner") or {}).get("updates")) if given("learner", "updates") else \
         min(max(steps // 8, 2000), 8000)
-    derived = {"tree.n_samples": steps - pool - robust, "baselines.dqn_env_steps": steps,
+    derived = {"tree.n_samples": steps - pool, "baselines.dqn_env_steps": steps,
                "baselines.fixed_buffer_size": steps, "learner.updates": updates,
                "learner.eval_every": max(updates // 20, 1)}
-    if robust:
-        derived["robustify.env_steps"] = robust
     if _draws_layouts(data):  # one exhausted layout at a time teaches nothing about the others: spread the roots
         derived["tree.n_roots"] = max(1, derived["tree.n_samples"] // ROOT_STEPS)
     out = {}
@@ -465,8 +433,7 @@ def budget_sizes(data: dict[str, Any]) -> dict[str, Any]:
         section, key = dotted.split(".")
         if not given(section, key):
             out[dotted] = value
-        elif dotted in ("tree.n_samples", "baselines.dqn_env_steps", "baselines.fixed_buffer_size",
-                        "robustify.env_steps") and \
+        elif dotted in ("tree.n_samples", "baselines.dqn_env_steps", "baselines.fixed_buffer_size") and \
                 str(data[section][key]) != str(value):
             raise ConfigError(f"{dotted}={data[section][key]}: conflicts with run.env_steps={steps} (which sets it "
                               f"to {value}); give one or the other")
@@ -581,17 +548,6 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.guide.pool_size == 0 and cfg.tree.metric != "euclidean_state":
         raise ConfigError(f"guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state' "
                           f"(got {cfg.tree.metric!r}; the Q metrics embed nodes with the guide's Q)")
-    r = cfg.robustify
-    if r.share > 0 and cfg.run.env_steps is None:
-        raise ConfigError(f"robustify.share={r.share}: a share of run.env_steps, which is not set; set run.env_steps, "
-                          f"or robustify.env_steps instead")
-    if r.env_steps > 0 and cfg.run.mode != "paper":
-        raise ConfigError(f"robustify.env_steps={r.env_steps}: a phase of run.mode='paper' (got {cfg.run.mode!r}; "
-                          f"online mode's learner already collects as it learns): set it to 0")
-    if r.env_steps > 0 and r.learn == "finetune" and cfg.learner.target == "graph":
-        raise ConfigError(f"robustify.learn='finetune': the episodes it learns from as they come have no graph value; "
-                          f"needs learner.target 'td_graph_bound' (TD where the graph has none) or 'td' (got 'graph'), "
-                          f"or robustify.learn 'retrain'")
     if cfg.learner.target == "graph" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: in run.mode='online' the newest transitions have "
                           f"no graph value yet; use 'td_graph_bound' (TD where the graph has none) or 'td'")

@@ -37,13 +37,12 @@ class Seeds:
     fixed_pool: np.random.SeedSequence
     dqn: np.random.SeedSequence
     sb3: np.random.SeedSequence
-    robustify: np.random.SeedSequence
 
     @classmethod
     def from_root(cls, seed: int) -> "Seeds":
         # a new stream goes last: spawn(n)'s first children do not depend on n, so the others stay as they were
-        init, minibatch, guide, tree, fixed, dqn, sb3, robustify = np.random.SeedSequence(seed).spawn(8)
-        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn, sb3, robustify)
+        init, minibatch, guide, tree, fixed, dqn, sb3 = np.random.SeedSequence(seed).spawn(7)
+        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn, sb3)
 
     def workers(self, stream: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
         return stream.spawn(n)

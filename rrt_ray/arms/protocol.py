@@ -3,7 +3,6 @@
 rrt (paper mode):  (a) guide  = DQN trained on a random-walk pool
                    (b) forest = N transitions grown with the frozen guide's softmax-Q
                    (c) fresh  = a new DQN trained on the forest only
-                   (d) robust = (robustify.env_steps > 0) its best snapshot's own episodes join the forest
 fixed_buffer:      a new DQN trained on a fixed pool of random-policy transitions
 dqn:               online epsilon-greedy DQN with a circular buffer
 Every arm shares the learner, network (same initial weights), batch size and number of updates,
@@ -21,7 +20,7 @@ from rrt_ray.arms.context import ArmResult, Context, merge_stats
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import DQNLearner
-from rrt_ray.learner.graph_values import GraphTargets, GrowingGraphTargets
+from rrt_ray.learner.graph_values import GraphTargets
 from rrt_ray.types import Transitions
 
 
@@ -41,14 +40,6 @@ def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[T
     return Transitions.concatenate(parts), stats
 
 
-def graph_targets(ctx: Context, learner: DQNLearner, data: Transitions) -> GraphTargets | None:
-    """The pool's graph values, where learner.target uses them."""
-    if learner.value_target not in ("graph", "td_graph_bound"):
-        return None
-    return GraphTargets(data, learner, ctx.q_bounds[0] if ctx.q_bounds else None,
-                        max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
-
-
 def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data: Transitions,
                   updates: int, env_steps: int) -> list[dict]:
     """`updates` minibatch updates on a fixed pool, evaluated every learner.eval_every updates."""
@@ -57,8 +48,11 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     buffer.add(data)  # a fixed pool: slot i holds data[i]
     rng = np.random.default_rng(ctx.seeds.minibatch)
     t0 = time.perf_counter()
-    graph = graph_targets(ctx, learner, data)
-    forest = ctx.cfg.eval.forest_policy and graph is not None and phase in ("fresh", "robust")
+    graph = None
+    if learner.value_target in ("graph", "td_graph_bound"):
+        graph = GraphTargets(data, learner, ctx.q_bounds[0] if ctx.q_bounds else None,
+                             max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
+    forest = ctx.cfg.eval.forest_policy and graph is not None and phase == "fresh"
 
     def evaluate(metrics=None) -> None:
         rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
@@ -106,92 +100,9 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest)
     fresh = ctx.new_learner()
     rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()))
-    buffer, updates = forest, fresh.updates
-    if cfg.robustify.env_steps > 0 and cfg.robustify.learn == "finetune":
-        # (d) its best snapshot collects episodes of its own policy and trains on forest and episodes together
-        more, buffer = robustify(ctx, fresh, forest, env_steps=sum(phases.values()))
-        rows += more
-        phases["robustify"] = cfg.robustify.env_steps
-        updates = fresh.updates
-    elif cfg.robustify.env_steps > 0:
-        # (d) its best snapshot's own episodes join the forest; a fresh learner trains on both
-        episodes = own_episodes(ctx, fresh)
-        phases["robustify"] = len(episodes)
-        buffer = Transitions.concatenate([forest, episodes])
-        robust = ctx.new_learner()
-        rows += train_offline(ctx, "rrt", "robust", robust, buffer, cfg.learner.updates,
-                              env_steps=sum(phases.values()))
-        updates = fresh.updates + robust.updates
-    return ArmResult(rows=rows, env_steps_by_phase=phases, updates=updates, wall_s=time.perf_counter() - t0,
-                     extra={"tree": merge_stats(tree_stats), **extra, "buffer": buffer,
+    return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
+                     extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
                             "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
-
-
-def own_episodes(ctx: Context, learner: DQNLearner) -> Transitions:
-    """robustify.env_steps of epsilon-greedy episodes from env resets, acted by the learner's best-validation
-    snapshot (without validation seeds, its final one), frozen."""
-    kept = ctx.kept.get("rrt:fresh")
-    version, weights = (0, kept["weights"]) if kept is not None else learner.get_weights()
-    collect_seed = ctx.seeds.robustify.spawn(1)[0]
-    chunk = ctx.cfg.explorer.grow_chunk
-    parts, total = [], ctx.cfg.robustify.env_steps
-    with make_pool("epsilon_greedy", ctx.cfg, [collect_seed], weights=weights, version=version,
-                   on_restart=ctx.restart_events.append) as collector, ctx.bar(total, "rrt:robustify") as bar:
-        collector.call("set_epsilon", ctx.cfg.robustify.epsilon)
-        for start in range(0, total, chunk):
-            k = min(chunk, total - start)
-            parts.append(collector.grow(k))
-            bar.update(k)
-    return Transitions.concatenate(parts)
-
-
-def robustify(ctx: Context, learner: DQNLearner, forest: Transitions, env_steps: int) -> tuple[list[dict], Transitions]:
-    """Go-Explore's robustify step: from the forest learner's best-validation snapshot, robustify.env_steps of
-    epsilon-greedy episodes from env resets, each added to the forest's pool as it comes, with robustify.updates
-    spread over them. The forest's transitions keep their graph values (rebuilt over everything once the pool
-    has grown by a quarter); the newer ones train on plain TD. Returns the phase's rows and the final pool."""
-    cfg, r = ctx.cfg, ctx.cfg.robustify
-    kept = ctx.kept.get("rrt:fresh")
-    if kept is not None:  # without validation seeds the kept snapshot is the final one
-        learner.set_weights(kept["weights"])
-    total = r.env_steps
-    n_updates = r.updates or max(1, round(cfg.learner.updates * total / cfg.tree.n_samples))
-    buffer = UniformReplay(len(forest) + total, ctx.obs_dim)
-    buffer.add(forest)
-    graph = None
-    if learner.value_target == "td_graph_bound":
-        graph = GrowingGraphTargets(learner, ctx.q_bounds[0] if ctx.q_bounds else None,
-                                    max_path=ctx.max_episode_steps if ctx.spec.goal_on_termination else 0)
-        graph.rebuild(forest)
-    collect_seed, batch_seed = ctx.seeds.robustify.spawn(2)
-    rng = np.random.default_rng(batch_seed)
-    version, weights = learner.get_weights()
-    start_updates, rows, t0 = learner.updates, [], time.perf_counter()
-    chunk = 1 if cfg.explorer.num_actors == 0 else cfg.explorer.grow_chunk
-    with make_pool("epsilon_greedy", cfg, [collect_seed], weights=weights, version=version,
-                   on_restart=ctx.restart_events.append) as collector, ctx.bar(total, "rrt:robustify") as bar:
-        collector.call("set_epsilon", r.epsilon)
-        for start in range(0, total, chunk):
-            k = min(chunk, total - start)
-            buffer.add(collector.grow(k))
-            bar.update(k)
-            if graph is not None and graph.due(len(buffer), final=start + k == total):
-                graph.rebuild(buffer.contents())
-            due = start_updates + n_updates * (start + k) // total
-            while learner.updates < due:
-                batch = buffer.sample(cfg.learner.batch_size, rng)
-                if graph is not None:
-                    batch["graph_target"] = graph.at(batch["index"], update=learner.updates)
-                    if cfg.learner.margin_weight > 0:
-                        batch.update(graph.current.expert_batch(cfg.learner.batch_size, rng))
-                metrics = learner.update(batch)
-                done = learner.updates - start_updates
-                if done % cfg.learner.eval_every == 0 or done == n_updates:
-                    rows.append(ctx.evaluate("rrt", "robust", learner, env_steps + start + k, t0, metrics))
-            if learner.version != version:
-                version, weights = learner.get_weights()
-                collector.set_weights(version, weights)
-    return rows, buffer.contents()
 
 
 def run_fixed_buffer(ctx: Context) -> ArmResult:

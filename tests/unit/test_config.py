@@ -103,31 +103,6 @@ def test_one_budget_sets_every_arms_env_steps_and_derives_the_sizes_that_scale()
         build_config({**online, "run": {"env_steps": 100, "mode": "online"}})
 
 
-def test_robustify_share_takes_its_steps_from_the_tree_and_refuses_what_it_cannot_run():
-    """robustify.share: its steps come out of the tree's, the arm's total stays run.env_steps; a share needs the
-    budget; the phase's own episodes have no graph value (target graph refused) and online mode has no such phase."""
-    from rrt_ray.config import build_config
-
-    base = {"run": {"env_steps": 5000}, "guide": {"pool_size": 0}, "tree": {"metric": "euclidean_state"},
-            "learner": {"target": "td_graph_bound"}}
-    cfg = build_config({**base, "robustify": {"share": 0.2}})
-    assert (cfg.robustify.env_steps, cfg.tree.n_samples, cfg.baselines.dqn_env_steps) == (1000, 4000, 5000)
-    assert build_config(cfg.to_dict()) == cfg  # the saved config (steps written out) reloads to itself
-    assert build_config(base).robustify.env_steps == 0
-    with pytest.raises(ConfigError, match=r"^robustify.share=0.2: a share of run.env_steps, which is not set"):
-        build_config({"guide": {"pool_size": 0}, "tree": {"metric": "euclidean_state"}, "robustify": {"share": 0.2}})
-    with pytest.raises(ConfigError, match=r"^robustify.env_steps=7: conflicts with run.env_steps=5000"):
-        build_config({**base, "robustify": {"share": 0.2, "env_steps": 7}})
-    graph = {**base, "learner": {"target": "graph"}}
-    assert build_config({**graph, "robustify": {"share": 0.2}}).robustify.learn == "retrain"  # graph values over both
-    with pytest.raises(ConfigError, match=r"^robustify.learn='finetune': the episodes it learns from as they come"):
-        build_config({**graph, "robustify": {"share": 0.2, "learn": "finetune"}})
-    with pytest.raises(ConfigError, match=r"^robustify.env_steps=1000: a phase of run.mode='paper'"):
-        build_config({**base, "run": {"env_steps": 5000, "mode": "online"}, "robustify": {"share": 0.2}})
-    with pytest.raises(ConfigError, match=r"^robustify.share=1.0: "):
-        build_config({**base, "robustify": {"share": 1.0}})
-
-
 def test_the_budget_spreads_the_roots_only_where_each_reset_draws_its_own_layout():
     """MiniGrid (EnvSpec.layouts): one root per ROOT_STEPS tree steps, at least one; a fixed-layout env keeps one;
     a config that sets tree.n_roots keeps its own; the saved config (roots written out) reloads to itself."""
