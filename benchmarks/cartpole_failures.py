@@ -19,6 +19,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.policy import load_policy, run_config
 
 X_LIMIT, THETA_LIMIT = 2.4, 0.2095
@@ -28,7 +29,7 @@ def test_failures(run_dir: Path, arm: str) -> dict:
     cfg = run_config(run_dir)
     policy = load_policy(run_dir, arm)
     env = gym.make("CartPole-v1")
-    seeds = [cfg.eval.seed_base + i for i in range(cfg.eval.episodes)]
+    seeds = Evaluator(env_cfg=cfg.env, eval_cfg=cfg.eval, activation=cfg.network.activation).seeds  # the run's own
     failures = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
