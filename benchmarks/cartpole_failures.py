@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,10 +23,10 @@ import numpy as np
 from rrt_ray.evaluation.evaluate import Evaluator
 from rrt_ray.evaluation.policy import load_policy, run_config
 
-X_LIMIT, THETA_LIMIT = 2.4, 0.2095
+X_LIMIT = 2.4  # CartPole-v1's track ends; any other termination is the pole's (|theta| > 0.2095)
 
 
-def test_failures(run_dir: Path, arm: str) -> dict:
+def failing_episodes(run_dir: Path, arm: str) -> dict:
     cfg = run_config(run_dir)
     policy = load_policy(run_dir, arm)
     env = gym.make("CartPole-v1")
@@ -59,9 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="one JSON object per run instead of a line")
     args = ap.parse_args(argv)
     for run_dir in args.run_dirs:
+        env_id = run_config(run_dir).env.id
+        if env_id != "CartPole-v1":
+            print(f"RUN_DIR={str(run_dir)!r}: env.id={env_id!r}; this diagnostic reads CartPole-v1 runs only",
+                  file=sys.stderr)
+            return 2
         summary = json.loads((run_dir / "summary.json").read_text())
         arm = args.arm or next(iter(summary["arms"]))
-        out = {"run": str(run_dir), "arm": arm, **test_failures(run_dir, arm), "buffer": buffer_figures(run_dir, arm)}
+        out = {"run": str(run_dir), "arm": arm, **failing_episodes(run_dir, arm), "buffer": buffer_figures(run_dir, arm)}
         if args.json:
             print(json.dumps(out))
             continue

@@ -107,9 +107,11 @@ def test_search_options_run_end_to_end(tmp_path):
     assert tree["tree/transitions"] == 100
 
 
-def test_cartpole_failures_benchmark_reads_a_run(tiny_run):
+def test_cartpole_failures_benchmark_reads_a_run(tiny_run, tmp_path):
     """benchmarks/cartpole_failures.py on the tiny run: every test episode is played, each failure has a cause,
-    and the buffer's terminations split into the two causes."""
+    and the buffer's terminations split into the two causes; a run of another env is refused in one line, exit 2."""
+    import shutil
+
     import numpy as np
 
     proc, out = tiny_run
@@ -124,6 +126,15 @@ def test_cartpole_failures_benchmark_reads_a_run(tiny_run):
     b = got["buffer"]
     assert b["transitions"] == len(buffer["obs"])
     assert b["terminated_by_track"] + b["terminated_by_pole"] == int(buffer["terminated"].sum()) > 0
+    other = tmp_path / "acrobot"
+    shutil.copytree(out, other)
+    cfg = yaml.safe_load((other / "config.yaml").read_text())
+    cfg["env"]["id"] = "Acrobot-v1"
+    (other / "config.yaml").write_text(yaml.safe_dump(cfg))
+    refused = subprocess.run([sys.executable, str(ROOT / "benchmarks/cartpole_failures.py"), str(other)],
+                             capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and refused.stdout == ""
+    assert refused.stderr.strip().endswith("env.id='Acrobot-v1'; this diagnostic reads CartPole-v1 runs only")
 
 
 def test_ideal_pool_benchmark_runs(tmp_path):
