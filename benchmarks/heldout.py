@@ -66,7 +66,7 @@ def table(args) -> None:
     for (env, arm), runs in sorted(rows.items()):
         runs.sort(key=lambda r: r[0])
         means = [a["selected_eval_mean"] for _, a in runs]
-        phase = lambda a: "f" if a.get("selected_phase") == "forest" else ""
+        phase = lambda a: "f" if str(a.get("selected_phase")).startswith("forest") else ""
         per_seed = " / ".join(f"{m:.1f}{phase(a)}" for m, (_, a) in zip(means, runs))
         success = [a.get("selected_success_rate") for _, a in runs]
         succ = " / ".join("—" if s is None else f"{s:.2f}" for s in success)

@@ -123,6 +123,12 @@ class LearnerConfig(_Section):
     """minibatch size, sampled uniformly with replacement from the buffer"""
     updates: int = Field(default=1000, ge=1)
     """gradient updates per arm (the same for every arm)"""
+    restarts: int = Field(default=1, ge=1)
+    """rrt arm: fresh learners trained on the same forest, each from its own initialisation and minibatch stream
+    (the first is the run's usual one) and evaluated like it; the validation seeds pick the snapshot among all of
+    them (phases fresh, fresh.2, ...), so a bad draw of the network's training randomness no longer decides the
+    run (MountainCar 50k: one forest, three draws, selected test -99.0 / -112.5 / -119.5: docs/learning.md item
+    18). Each restart costs one more learner.updates"""
     target_update_every: int = Field(default=10, ge=1)
     """copy the online network into the target network every T updates"""
     loss: Literal["mse", "huber"] = "mse"
@@ -551,6 +557,9 @@ def _check_cross_fields(cfg: Config) -> None:
     if cfg.learner.target == "graph" and cfg.run.mode == "online":
         raise ConfigError(f"learner.target={cfg.learner.target!r}: in run.mode='online' the newest transitions have "
                           f"no graph value yet; use 'td_graph_bound' (TD where the graph has none) or 'td'")
+    if cfg.learner.restarts > 1 and cfg.run.mode == "online":
+        raise ConfigError(f"learner.restarts={cfg.learner.restarts}: more learners on one fixed forest is "
+                          f"run.mode='paper' only (an online learner is the one the explorers follow); use 1")
     rllib = [a for a in cfg.run.arms if a.startswith("rllib")]
     if cfg.network.input_features != "none" and rllib:
         raise ConfigError(f"network.input_features={cfg.network.input_features!r}: our arms only; RLlib's MLP has no "

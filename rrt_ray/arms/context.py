@@ -37,12 +37,22 @@ class Seeds:
     fixed_pool: np.random.SeedSequence
     dqn: np.random.SeedSequence
     sb3: np.random.SeedSequence
+    restarts: np.random.SeedSequence
 
     @classmethod
     def from_root(cls, seed: int) -> "Seeds":
         # a new stream goes last: spawn(n)'s first children do not depend on n, so the others stay as they were
-        init, minibatch, guide, tree, fixed, dqn, sb3 = np.random.SeedSequence(seed).spawn(7)
-        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn, sb3)
+        init, minibatch, guide, tree, fixed, dqn, sb3, restarts = np.random.SeedSequence(seed).spawn(8)
+        return cls(int(init.generate_state(1)[0]), minibatch, guide, tree, fixed, dqn, sb3, restarts)
+
+    def learner(self, restart: int) -> tuple[int, np.random.SeedSequence]:
+        """(init seed, minibatch stream) of learner.restarts' learner `restart` (0: the run's usual pair). Built
+        from the stream's key, not spawned from it: spawn counts its calls, so it would not repeat."""
+        if restart == 0:
+            return self.learner_init, self.minibatch
+        own = np.random.SeedSequence(self.restarts.entropy, spawn_key=(*self.restarts.spawn_key, restart))
+        init, minibatch = own.spawn(2)
+        return int(init.generate_state(1)[0]), minibatch
 
     def workers(self, stream: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
         return stream.spawn(n)
@@ -83,9 +93,11 @@ class Context:
         # every explorer-actor restart of the run, every pool's (pools come and go; a resume puts them back)
         self.restart_events: list[dict] = []
 
-    def new_learner(self, value_target: str | None = None, updates: int | None = None) -> DQNLearner:
+    def new_learner(self, value_target: str | None = None, updates: int | None = None,
+                    seed: int | None = None) -> DQNLearner:
         return DQNLearner(obs_dim=self.obs_dim, n_actions=self.n_actions, network_cfg=self.cfg.network,
-                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init, q_bounds=self.q_bounds,
+                          learner_cfg=self.cfg.learner, seed=self.seeds.learner_init if seed is None else seed,
+                          q_bounds=self.q_bounds,
                           value_target=value_target, input_bounds=self.obs_bounds, total_updates=updates,
                           grid_spec=self.grid_spec)
 
@@ -117,7 +129,7 @@ class Context:
         return row
 
     def evaluate_forest(self, arm: str, graph, learner: DQNLearner, env_steps: int, t0: float,
-                        metrics: dict | None = None) -> dict:
+                        metrics: dict | None = None, phase: str = "forest") -> dict:
         """The same snapshot acting through the forest where it holds the state (eval.forest_policy): a
         `forest` row, kept like any other for the snapshot selection."""
         vertices, q = graph.forest_values()
@@ -127,7 +139,7 @@ class Context:
                          repeat_cost=self.cfg.learner.margin if self.cfg.learner.margin_weight > 0 else 0.0)
         seen = {**(metrics or {}), "graph/forest_vertices": float(vertices.n_vertices),
                 "graph/forest_radius": radius}
-        return self.evaluate(arm, "forest", learner, env_steps, t0, seen, policy=policy)
+        return self.evaluate(arm, phase, learner, env_steps, t0, seen, policy=policy)
 
     def keep(self, row: dict, weights, forest=None) -> None:
         """Hold the weights of the row select_snapshot will pick among this arm:phase's rows (best validation
@@ -166,6 +178,20 @@ class Context:
                   file=sys.stderr)
 
 
+def restart_phase(phase: str, restart: int) -> str:
+    """learner.restarts' name for `phase` of learner `restart` (0: the phase itself)."""
+    return phase if restart == 0 else f"{phase}.{restart + 1}"
+
+
+def is_restart_phase(phase) -> bool:
+    return isinstance(phase, str) and "." in phase
+
+
+def is_forest_phase(phase) -> bool:
+    """A forest-policy row (phase forest, or a restart's forest.N)."""
+    return isinstance(phase, str) and phase.split(".", 1)[0] == "forest"
+
+
 def merge_stats(stats: list[dict]) -> dict:
     """Sum counts over workers; average ratios and means."""
     out = {}
@@ -181,7 +207,8 @@ def arm_summary(result: ArmResult, threshold: float) -> dict:
     """Final snapshot (test seeds), the validation-selected snapshot and updates-to-solve (picked on the
     validation seeds, reported on the test seeds), paper_style, env steps, extras."""
     evals = [r for r in result.rows]
-    last = [r for r in evals if r.get("phase") != "forest"][-1]  # the final snapshot is the network's
+    # the final snapshot is the network's, of its first learner (learner.restarts adds fresh.2, forest.2, ...)
+    last = [r for r in evals if not is_forest_phase(r.get("phase")) and not is_restart_phase(r.get("phase"))][-1]
     forest = [r for r in evals if r.get("phase") == "forest"]
     if forest:
         result.extra["forest_eval_return_mean"] = forest[-1]["eval/return_mean"]

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from rrt_ray.arms.context import ArmResult, Context, merge_stats
+from rrt_ray.arms.context import ArmResult, Context, merge_stats, restart_phase
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
 from rrt_ray.learner import DQNLearner
@@ -41,12 +41,13 @@ def collect(ctx: Context, kind: str, stream, n: int, desc: str, **kw) -> tuple[T
 
 
 def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data: Transitions,
-                  updates: int, env_steps: int) -> list[dict]:
-    """`updates` minibatch updates on a fixed pool, evaluated every learner.eval_every updates."""
+                  updates: int, env_steps: int, restart: int = 0) -> list[dict]:
+    """`updates` minibatch updates on a fixed pool, evaluated every learner.eval_every updates; `restart`:
+    learner.restarts' learner of that index (its own minibatch stream, its rows' phases suffixed .N)."""
     cfg = ctx.cfg.learner
     buffer = UniformReplay(len(data), ctx.obs_dim)
     buffer.add(data)  # a fixed pool: slot i holds data[i]
-    rng = np.random.default_rng(ctx.seeds.minibatch)
+    rng = np.random.default_rng(ctx.seeds.learner(restart)[1])
     t0 = time.perf_counter()
     graph = None
     if learner.value_target in ("graph", "td_graph_bound"):
@@ -55,9 +56,10 @@ def train_offline(ctx: Context, arm: str, phase: str, learner: DQNLearner, data:
     forest = ctx.cfg.eval.forest_policy and graph is not None and phase == "fresh"
 
     def evaluate(metrics=None) -> None:
-        rows.append(ctx.evaluate(arm, phase, learner, env_steps, t0, metrics))
+        rows.append(ctx.evaluate(arm, restart_phase(phase, restart), learner, env_steps, t0, metrics))
         if forest:  # the same snapshot acting through the forest where it holds the state
-            rows.append(ctx.evaluate_forest(arm, graph, learner, env_steps, t0, {**(metrics or {}), **graph.stats()}))
+            rows.append(ctx.evaluate_forest(arm, graph, learner, env_steps, t0, {**(metrics or {}), **graph.stats()},
+                                            phase=restart_phase("forest", restart)))
 
     rows: list[dict] = []
     evaluate()
@@ -97,12 +99,17 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
                                  weights=weights, version=version,
                                  goal_on_termination=ctx.spec.goal_on_termination)
     phases["tree"] = len(forest)
-    # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest)
-    fresh = ctx.new_learner()
-    rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()))
+    # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest);
+    # learner.restarts > 1: more fresh agents on the same forest, the validation seeds choosing among all their rows
+    rows, exceeded = [], []
+    for restart in range(cfg.learner.restarts):
+        fresh = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
+        rows += train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()),
+                              restart=restart)
+        exceeded.append(fresh.q_bound_exceeded_at)
     return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
                      extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
-                            "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
+                            "q_bound_exceeded_at": exceeded[0]})
 
 
 def run_fixed_buffer(ctx: Context) -> ArmResult:

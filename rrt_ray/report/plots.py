@@ -63,7 +63,9 @@ def plot_convergence(env: str, groups: dict[str, list[ArmRun]], threshold, title
         ax_u, ax_s = fig.subplots(1, 2, sharey=True)
         for i, (arm, group) in enumerate(groups.items()):
             colour = ARM_COLOURS.get(arm, f"C{5 + i % 5}")
-            own = [r.rows[r.rows["phase"] != "guide"] for r in group if len(r.rows)]
+            # the first learner's curve (learner.restarts' fresh.2, forest.2, ... would repeat its x values)
+            own = [r.rows[(r.rows["phase"] != "guide") & ~r.rows["phase"].astype(str).str.contains(".", regex=False)]
+                   for r in group if len(r.rows)]
             guide = [r.rows[r.rows["phase"] == "guide"] for r in group if (r.rows["phase"] == "guide").any()]
             own = [o for o in own if len(o)]
             if not own:

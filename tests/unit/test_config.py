@@ -62,6 +62,8 @@ def test_yaml_file_errors(tmp_path):
     ({"guide": {"pool_size": 0}}, "guide.pool_size=0: a forest without a guide needs tree.metric='euclidean_state'"),
     ({"learner": {"target": "graph"}, "run": {"mode": "online"}},
      "learner.target='graph': in run.mode='online' the newest transitions have no graph value yet"),
+    ({"learner": {"restarts": 2, "target": "td"}, "run": {"mode": "online"}},
+     "learner.restarts=2: more learners on one fixed forest is run.mode='paper' only"),
 ])
 def test_learning_option_cross_checks(data, message):
     from rrt_ray.config import build_config

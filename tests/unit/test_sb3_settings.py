@@ -18,6 +18,19 @@ def test_the_sb3_stream_leaves_every_other_seed_as_it_was():
         assert not (s.sb3.generate_state(4) == s.dqn.generate_state(4)).all()
 
 
+def test_each_restart_has_its_own_learner_streams_and_the_first_is_the_runs():
+    s = Seeds.from_root(3)
+    assert s.learner(0) == (s.learner_init, s.minibatch)
+    inits = [s.learner(r)[0] for r in range(4)]
+    assert len(set(inits)) == 4  # every restart starts from its own weights
+    again = Seeds.from_root(3)
+    for r in (1, 2):
+        init, stream = s.learner(r)
+        assert init == again.learner(r)[0] == s.learner(r)[0]  # asked twice, the same (nothing is spawned)
+        assert (stream.generate_state(4) == again.learner(r)[1].generate_state(4)).all()
+        assert not (stream.generate_state(4) == s.minibatch.generate_state(4)).all()
+
+
 def test_rl_zoo_settings_per_env_and_the_default_for_other_envs():
     params, source = sb.hyperparameters("Acrobot-v1")
     assert params["learning_rate"] == 6.3e-4 and params["gradient_steps"] == -1 and "(Acrobot-v1)" in source
