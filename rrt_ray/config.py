@@ -124,11 +124,11 @@ class LearnerConfig(_Section):
     updates: int = Field(default=1000, ge=1)
     """gradient updates per arm (the same for every arm)"""
     restarts: int = Field(default=1, ge=1)
-    """rrt arm: fresh learners trained on the same forest, each from its own initialisation and minibatch stream
-    (the first is the run's usual one) and evaluated like it; the validation seeds pick the snapshot among all of
-    them (phases fresh, fresh.2, ...), so a bad draw of the network's training randomness no longer decides the
-    run (MountainCar 50k: one forest, three draws, selected test -99.0 / -112.5 / -119.5: docs/learning.md item
-    18). Each restart costs one more learner.updates"""
+    """rrt arm: fresh learners trained on the same forest, each from its own initialisation and minibatch stream (the
+    first is the run's usual one, so its rows are those of restarts 1) and evaluated like it; the validation seeds
+    pick the snapshot among all of them (phases fresh, fresh.2, forest.2, ...). On one MountainCar forest (50k)
+    four draws of the network's training randomness selected test means from -99.0 to -119.5 (docs/learning.md
+    item 18). Each restart costs one more learner.updates; best/default: 2 (its grid rule: 1)"""
     target_update_every: int = Field(default=10, ge=1)
     """copy the online network into the target network every T updates"""
     loss: Literal["mse", "huber"] = "mse"

@@ -14,7 +14,11 @@
 # -103.8 / -100.7 without it, and Acrobot was no better with it; docs/learning.md). Each evaluation also
 # scores the forest policy (the graph's values at the observation's vertex, the network's elsewhere); the
 # validation seeds pick the snapshot, network or forest. Graph values need a deterministic env (others are refused).
-# Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces six keys (--print-config
+# Two learners on the one forest (learner.restarts: 2), each its own init and minibatches, the validation seeds
+# choosing among both: on one MountainCar forest the network's training randomness alone moves the selected test
+# mean from -99 to -120, and a second draw lifted MountainCar seeds 5 and 8 from -118.6 to -102.1 and -103.9
+# (seeds 0-1 unchanged; docs/learning.md item 18). It costs a second learner.updates; the grid rule keeps one.
+# Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces seven keys (--print-config
 # lists them; docs/learning.md items 12-15): the network sees the grid centred on the agent and turned to face one
 # way (the whole-grid planes: no MLP acts in a FourRooms layout it never saw, even from exact labels); graph targets
 # alone (the TD half of the max ratchets Q up to 15-40 where no return exceeds 1); a large-margin loss on the
@@ -22,7 +26,8 @@
 # value), whose margin the episode memory also charges per repeat; and the actions the adapter declares can never
 # change a state (tree.inert_actions: declared) are tried at 1 node in 8 (4 of FourRooms' 7 actions change
 # nothing: the forest then grows in 28 layouts instead of 16), every other action at every node (a rule learnt
-# from the forest instead skipped DoorKey's door toggle before it first opened a door: docs/learning.md item 16).
+# from the forest instead skipped DoorKey's door toggle before it first opened a door: docs/learning.md item 16);
+# one learner (the forest policy is what these tasks select, and a second learner would double 15-minute runs).
 # Seeds 0-1 (validation), test success: FourRooms 0.93 / 0.91, DoorKey-8x8 0.96 / 1.00, DoorKey-5x5 1.00 / 1.00.
 run:
   name: default
@@ -31,7 +36,7 @@ run:
   env_steps: 20000
   on_grid_observation:
     network: {input_features: egocentric, input_norm: none}
-    learner: {target: graph, margin_weight: 1.0, margin_ties: true}
+    learner: {target: graph, margin_weight: 1.0, margin_ties: true, restarts: 1}
     tree: {inert_try_rate: 0.125}
 env:
   id: Acrobot-v1
@@ -46,6 +51,7 @@ learner:
   loss: mse
   double_q: true
   clip_targets: true
+  restarts: 2
   target: td_graph_bound
   tree_leaf: lower_bound
 guide:
