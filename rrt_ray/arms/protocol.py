@@ -101,15 +101,15 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     phases["tree"] = len(forest)
     # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest);
     # learner.restarts > 1: more fresh agents on the same forest, the validation seeds choosing among all their rows
-    rows, exceeded = [], []
+    rows, fresh = [], None
     for restart in range(cfg.learner.restarts):
-        fresh = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
-        rows += train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=sum(phases.values()),
-                              restart=restart)
-        exceeded.append(fresh.q_bound_exceeded_at)
+        learner = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
+        rows += train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates,
+                              env_steps=sum(phases.values()), restart=restart)
+        fresh = fresh or learner  # the run's own learner: its counters are the summary's, as with one learner
     return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
                      extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
-                            "q_bound_exceeded_at": exceeded[0]})
+                            "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
 
 
 def run_fixed_buffer(ctx: Context) -> ArmResult:
