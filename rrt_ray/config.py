@@ -129,6 +129,10 @@ class LearnerConfig(_Section):
     pick the snapshot among all of them (phases fresh, fresh.2, forest.2, ...). On one MountainCar forest (50k)
     four draws of the network's training randomness selected test means from -99.0 to -119.5 (docs/learning.md
     item 18). Each restart costs one more learner.updates; best/default: 2 (its grid rule: 1)"""
+    parallel_restarts: bool = True
+    """learner.restarts' learners 2..R train on Ray tasks of one CPU each while the run's process trains the
+    first, where there are CPUs for them (2 or more, or a Ray already up); their rows are those they would have
+    one after another (each its own seeds, one torch thread). false: one after another in the run's process"""
     target_update_every: int = Field(default=10, ge=1)
     """copy the online network into the target network every T updates"""
     loss: Literal["mse", "huber"] = "mse"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rrt_ray.arms.protocol import learners_on_ray
 from rrt_ray.config import Config, ConfigError
 from rrt_ray.distributed.ray_start import usable_cpus
 
@@ -53,6 +54,8 @@ def estimate(cfg: Config, *, state_dim: int, obs_dim: int, n_actions: int) -> li
                # the forest's transitions, then the learner's pool they are copied into
                Part("tree.n_samples", "rrt pool", 2 * (t.n_samples + cfg.explorer.warmup_steps) * per),
                Part("guide.pool_size", "guide pool", 2 * cfg.guide.pool_size * per)]
+        if cfg.learner.restarts > 1 and learners_on_ray(cfg):  # each later learner's task holds its own pool copy
+            rrt.append(Part("learner.restarts", "later learners' pools", (cfg.learner.restarts - 1) * t.n_samples * per))
         if t.search == "kdtree":  # float64 points, ids, and leaf boxes of 4 x feat float64 per LEAF(32) points
             feat = state_dim if t.metric == "euclidean_state" else n_actions
             rrt.append(Part("tree.n_samples", "k-d tree index", nodes * (8 * feat + 4 + feat)))

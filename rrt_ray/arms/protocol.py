@@ -11,6 +11,8 @@ is scored by the one evaluator, and counts every env step of every phase.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 
@@ -19,6 +21,9 @@ import numpy as np
 from rrt_ray.arms.context import ArmResult, Context, merge_stats, restart_phase
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
+from rrt_ray.distributed.ray_start import usable_cpus
+from rrt_ray.distributed.tasks import RayTasks
+from rrt_ray.errors import DivergenceError
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.graph_values import GraphTargets
 from rrt_ray.types import Transitions
@@ -101,15 +106,72 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     phases["tree"] = len(forest)
     # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest);
     # learner.restarts > 1: more fresh agents on the same forest, the validation seeds choosing among all their rows
-    rows, fresh = [], None
-    for restart in range(cfg.learner.restarts):
-        learner = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
-        rows += train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates,
-                              env_steps=sum(phases.values()), restart=restart)
-        fresh = fresh or learner  # the run's own learner: its counters are the summary's, as with one learner
+    env_steps = sum(phases.values())
+    later = range(1, cfg.learner.restarts)
+    if later:
+        extra["restarts_on_ray"] = learners_on_ray(cfg)
+    with (RayTasks(train_restart) if learners_on_ray(cfg) else contextlib.nullcontext()) as tasks:
+        beside = [tasks.submit(cfg, forest, env_steps, r) for r in later] if tasks else []  # start before the first
+        fresh = ctx.new_learner()  # the run's own learner: its counters are the summary's, as with one learner
+        rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=env_steps)
+        for r in later:
+            if tasks:
+                rows += take_restart(ctx, tasks.result(beside[r - 1]))
+            else:
+                learner = ctx.new_learner(seed=ctx.seeds.learner(r)[0])
+                rows += train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates, env_steps, restart=r)
     return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
                      extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
                             "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
+
+
+# -- learner.restarts' later learners on Ray tasks, beside the first -----------------------------------
+def learners_on_ray(cfg) -> bool:
+    """Whether the rrt arm trains learner.restarts' learners 2..R on Ray tasks of one CPU each while this process
+    trains the first (learner.parallel_restarts): when there are CPUs for them (2 or more here, or a Ray already
+    up: a cluster, a Tune trial whose placement group holds their bundles)."""
+    if cfg.learner.restarts < 2 or not cfg.learner.parallel_restarts or "rrt" not in cfg.run.arms:
+        return False
+    return bool(os.environ.get("RAY_ADDRESS")) or _ray_is_up() or usable_cpus() >= 2
+
+
+def _ray_is_up() -> bool:
+    ray = sys.modules.get("ray")
+    return ray is not None and ray.is_initialized()
+
+
+class _Rows(list):
+    """A Ray task's recorder: rows kept in order for the driver's recorder (a divergence keeps those before it)."""
+
+    def log(self, row: dict) -> None:
+        self.append(row)
+
+
+def train_restart(cfg, forest: Transitions, env_steps: int, restart: int) -> dict:
+    """Learner `restart` of learner.restarts on the forest, in a context of its own (on a Ray task): the same
+    seeds, evaluator and single torch thread as in the driver, so its rows are those it would have there."""
+    rows = _Rows()
+    ctx = Context(cfg, recorder=rows, progress=False)
+    stopped = None
+    try:
+        learner = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
+        train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates, env_steps, restart=restart)
+    except DivergenceError as err:  # learner.on_divergence stop: handed to the driver after its rows
+        stopped = err
+    return {"rows": list(rows), "kept": ctx.kept_state("rrt"), "divergences": ctx.divergences, "stopped": stopped}
+
+
+def take_restart(ctx: Context, done: dict) -> list[dict]:
+    """A Ray task's learner into the driver's context: its rows recorded, its kept snapshots and divergence
+    warnings taken in, and a divergence that stopped it raised here."""
+    for row in done["rows"]:
+        if ctx.recorder is not None:
+            ctx.recorder.log(row)
+    ctx.load_kept(done["kept"])
+    ctx.divergences += done["divergences"]
+    if done["stopped"] is not None:
+        raise done["stopped"]
+    return done["rows"]
 
 
 def run_fixed_buffer(ctx: Context) -> ArmResult:

@@ -13,6 +13,7 @@ import numpy as np
 
 from rrt_ray.arms import budget
 from rrt_ray.arms.context import Context, arm_summary
+from rrt_ray.arms.protocol import learners_on_ray
 from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
 from rrt_ray.errors import DivergenceError
@@ -146,8 +147,9 @@ def _summary_head(cfg: Config, ctx: Context, notes: list[str]) -> dict:
 
 
 def _start_ray(cfg: Config) -> bool:
-    """Ray for the explorer actors (only when asked for); True if this run started it, and so stops it."""
-    if cfg.explorer.num_actors == 0:
+    """Ray for the explorer actors and learner.restarts' later learners (only when asked for); True if this run
+    started it, and so stops it."""
+    if cfg.explorer.num_actors == 0 and not learners_on_ray(cfg):
         return False
     from rrt_ray.distributed.ray_start import start_ray
 

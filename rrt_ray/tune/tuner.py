@@ -33,12 +33,7 @@ def trainable(params: dict[str, Any]) -> None:
     from rrt_ray.arms.run import run
 
     torch.set_num_threads(1)
-    trial = params["trial"]
-    sampled = {k: v for k, v in params.items() if k not in ("trial", "_sweep")}
-    sweep = params["_sweep"]
-    overrides = {**sweep["fixed"], **trial_overrides(trial), **sampled}
-    overrides["run.progress"] = False
-    cfg = build_config(sweep["base"], overrides)
+    cfg = trial_config(params)
     # the trial's folder under the sweep's --out (a local path), written in place: get_trial_dir() names a staging
     # folder in Ray's temp dir, and a different one in a reused actor, which Tune does not copy back
     run_dir = Path(tune.get_context().get_storage().trial_fs_path) / "run"
@@ -67,11 +62,30 @@ def trainable(params: dict[str, Any]) -> None:
         print(f"rrt-ray: trial stopped: {err}", file=sys.stderr)
 
 
-def resources(num_actors: int, cpus_per_actor: float):
-    """The trial itself plus one bundle per explorer actor it starts (its children land in the group)."""
+def trial_config(params: dict[str, Any]):
+    """The config of the trial Tune hands these params (its grid point, the search's samples, the sweep's base)."""
+    sampled = {k: v for k, v in params.items() if k not in ("trial", "_sweep")}
+    sweep = params["_sweep"]
+    overrides = {**sweep["fixed"], **trial_overrides(params["trial"]), **sampled, "run.progress": False}
+    return build_config(sweep["base"], overrides)
+
+
+def trial_resources(params: dict[str, Any]):
+    """resources() of the trial's own config (a swept explorer.num_actors or learner.restarts sizes its group)."""
+    from rrt_ray.arms.protocol import learners_on_ray
+
+    cfg = trial_config(params)
+    extra = cfg.learner.restarts - 1 if learners_on_ray(cfg) else 0
+    return resources(cfg.explorer.num_actors, cfg.explorer.cpus_per_actor, extra)
+
+
+def resources(num_actors: int, cpus_per_actor: float, extra_learners: int = 0):
+    """The trial itself plus one bundle per explorer actor it starts and one per learner.restarts' learner it
+    trains on a Ray task beside its own (its children land in the group)."""
     from ray import tune
 
-    return tune.PlacementGroupFactory([{"CPU": 1}] + [{"CPU": cpus_per_actor}] * num_actors)
+    return tune.PlacementGroupFactory([{"CPU": 1}] + [{"CPU": cpus_per_actor}] * num_actors
+                                      + [{"CPU": 1}] * extra_learners)
 
 
 def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str = False, out_dir: str | None = None):
@@ -90,8 +104,7 @@ def sweep(path: str, overrides: dict[str, Any] | None = None, resume: bool | str
     from ray import tune  # late: ~4 s of imports, after every check of the sweep file has passed
 
     start_ray()
-    probe = build_config(base["base"], base["fixed"])
-    fn = tune.with_resources(trainable, resources(probe.explorer.num_actors, probe.explorer.cpus_per_actor))
+    fn = tune.with_resources(trainable, trial_resources)
     if resume:
         tuner = tune.Tuner.restore(str(experiment), trainable=fn, resume_unfinished=True, resume_errored=True)
     else:

@@ -1,5 +1,6 @@
 """learner.restarts: more fresh learners on the rrt arm's one forest, the validation seeds choosing among all
-their rows. Inline, no Ray."""
+their rows; inline (one after another, no Ray) and on a real 2-CPU Ray (the second learner on a Ray task beside
+the first), row for row the same."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ TINY_RRT = {"run.arms": ["rrt"], "run.progress": False, "guide.pool_size": 0, "t
             "tree.n_samples": 400, "tree.expand": "all", "network.hidden": [32], "learner.updates": 150,
             "learner.eval_every": 50, "learner.batch_size": 32, "learner.gamma": 0.99,
             "learner.target": "td_graph_bound", "learner.tree_leaf": "lower_bound", "eval.forest_policy": True,
-            "eval.episodes": 5, "eval.validation_episodes": 5}
+            "eval.episodes": 5, "eval.validation_episodes": 5, "learner.parallel_restarts": False}
 
 
 def _rows(run_dir):
@@ -26,6 +27,10 @@ def _rows(run_dir):
 
 def _scores(rows):
     return [(r["phase"], r["updates"], r["eval/return_mean"], r["eval/val_return_mean"]) for r in rows]
+
+
+def _without_clock(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
 @pytest.fixture(scope="module")
@@ -59,3 +64,15 @@ def test_the_validation_seeds_choose_among_every_learners_rows_and_the_policy_fi
     scores = pol.score_policy(pol.run_config(two_dir), pol.load_policy(two_dir, "rrt"))
     assert scores["eval/return_mean"] == entry["selected_eval_mean"]
     assert scores["eval/val_return_mean"] == entry["selected_val_mean"]
+
+
+def test_the_later_learner_on_a_ray_task_gives_the_rows_and_policy_it_gives_inline(runs, ray_module, tmp_path):
+    _, (two_dir, two) = runs
+    cfg = build_config({}, {**TINY_RRT, "learner.restarts": 2, "learner.parallel_restarts": True})
+    par_dir, par = run(cfg, tmp_path / "parallel")
+    assert par["arms"]["rrt"]["restarts_on_ray"] and not two["arms"]["rrt"]["restarts_on_ray"]
+    assert _without_clock(_rows(par_dir)) == _without_clock(_rows(two_dir))  # every column but the clock
+    for key in ("selected_phase", "selected_updates", "selected_eval_mean", "selected_val_mean", "eval_return_mean"):
+        assert par["arms"]["rrt"][key] == two["arms"]["rrt"][key]
+    a, b = pol.load_policy(par_dir, "rrt"), pol.load_policy(two_dir, "rrt")
+    assert pol.score_policy(pol.run_config(par_dir), a) == pol.score_policy(pol.run_config(two_dir), b)
