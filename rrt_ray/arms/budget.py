@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rrt_ray.arms.protocol import learners_on_ray
 from rrt_ray.config import Config, ConfigError
 from rrt_ray.distributed.ray_start import usable_cpus
+from rrt_ray.distributed.tasks import learners_on_ray
 
 _TORCH_COPIES = 5  # online + target network, Adam's two moments, the gradients
 _NUMPY_COPIES = 3  # published weights, the evaluator's and an explorer's numpy copies

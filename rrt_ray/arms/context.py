@@ -20,7 +20,7 @@ import torch
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.evaluation.results import VAL_KEY, Recorder, improves, selection_figures, solve_row
+from rrt_ray.evaluation.results import Recorder, SnapshotKeeper, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
 from rrt_ray.learner.numpy_q import NumpyQ
@@ -89,7 +89,7 @@ class Context:
         self.q_bounds = q_bounds(self.spec, cfg.learner.gamma, cfg.env.reward_shaping)
         self._warned_q: set[str] = set()
         self.divergences: list[dict] = []  # learner.on_divergence warn: each learner's first divergence, by arm:phase
-        self.kept: dict[str, dict] = {}  # arm:phase -> {"row", "weights"}: the snapshot select_snapshot will pick
+        self.kept: dict[str, SnapshotKeeper] = {}  # arm:phase -> the weights of the row select_snapshot will pick
         # every explorer-actor restart of the run, every pool's (pools come and go; a resume puts them back)
         self.restart_events: list[dict] = []
 
@@ -143,30 +143,42 @@ class Context:
 
     def keep(self, row: dict, weights, forest=None) -> None:
         """Hold the weights of the row select_snapshot will pick among this arm:phase's rows (best validation
-        mean, ties the earliest); without validation seeds, the latest. Only a better row replaces them."""
-        key = f"{row['arm']}:{row['phase']}"
-        held = self.kept.get(key)
-        if VAL_KEY not in row or held is None or improves(row, held["row"]):
-            self.kept[key] = {"row": row, "weights": weights, "forest": forest}
+        mean; ties: the best neighbours, then the earliest); without validation seeds, the latest."""
+        self.kept.setdefault(f"{row['arm']}:{row['phase']}", SnapshotKeeper()).add(
+            row, {"weights": weights, "forest": forest})
 
     def kept_state(self, arm: str) -> dict:
-        """The arm's kept snapshots as arrays, for a checkpoint (a forest policy as its `arrays()`)."""
-        return {k: {**v, "forest": v["forest"].arrays() if v.get("forest") is not None else None}
-                for k, v in self.kept.items() if k.split(":", 1)[0] == arm}
+        """The arm's keepers as plain data, for a checkpoint or the trip back from a Ray task (a forest policy
+        as its `arrays()`)."""
+        def plain(held):
+            if held is None:
+                return None
+            forest = held["payload"]["forest"]
+            return {**held, "payload": {**held["payload"], "forest": None if forest is None else forest.arrays()}}
+
+        return {k: {"vals": keeper.vals, "best": plain(keeper.best), "tail": plain(keeper.tail)}
+                for k, keeper in self.kept.items() if k.split(":", 1)[0] == arm}
 
     def load_kept(self, state: dict) -> None:
-        for key, v in state.items():
-            forest = v.get("forest")
+        def live(held):
+            if held is None:
+                return None
+            forest = held["payload"]["forest"]
             if forest is not None:
-                forest = ForestQ.from_arrays(forest, NumpyQ(v["weights"], self.cfg.network.activation))
-            self.kept[key] = {**v, "forest": forest}
+                forest = ForestQ.from_arrays(forest, NumpyQ(held["payload"]["weights"], self.cfg.network.activation))
+            return {**held, "payload": {**held["payload"], "forest": forest}}
+
+        for key, v in state.items():
+            self.kept[key] = SnapshotKeeper(v["vals"], live(v["best"]), live(v["tail"]))
 
     def take_kept(self, arm: str, phase: str) -> dict | None:
-        """The arm's kept snapshot of `phase`; every snapshot it kept is let go (its weights are done)."""
-        kept = self.kept.get(f"{arm}:{phase}")
+        """The arm's kept snapshot of `phase` ({"row", "weights", "forest"}); every snapshot it kept is let go
+        (its weights are done)."""
+        keeper = self.kept.get(f"{arm}:{phase}")
+        picked = None if keeper is None else keeper.result()
         for key in [k for k in self.kept if k.split(":", 1)[0] == arm]:
             del self.kept[key]
-        return kept
+        return None if picked is None else {"row": picked[0], **picked[1]}
 
     def warn_divergence(self, key: str, err) -> None:
         """learner.on_divergence warn: the first divergence of each arm:phase is printed and kept for the summary."""

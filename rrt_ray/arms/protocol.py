@@ -12,7 +12,6 @@ is scored by the one evaluator, and counts every env step of every phase.
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import time
 
@@ -21,8 +20,7 @@ import numpy as np
 from rrt_ray.arms.context import ArmResult, Context, merge_stats, restart_phase
 from rrt_ray.buffer import UniformReplay
 from rrt_ray.distributed.pool import make_pool
-from rrt_ray.distributed.ray_start import usable_cpus
-from rrt_ray.distributed.tasks import RayTasks
+from rrt_ray.distributed.tasks import RayTasks, learners_on_ray
 from rrt_ray.errors import DivergenceError
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.graph_values import GraphTargets
@@ -126,20 +124,6 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
 
 
 # -- learner.restarts' later learners on Ray tasks, beside the first -----------------------------------
-def learners_on_ray(cfg) -> bool:
-    """Whether the rrt arm trains learner.restarts' learners 2..R on Ray tasks of one CPU each while this process
-    trains the first (learner.parallel_restarts): when there are CPUs for them (2 or more here, or a Ray already
-    up: a cluster, a Tune trial whose placement group holds their bundles)."""
-    if cfg.learner.restarts < 2 or not cfg.learner.parallel_restarts or "rrt" not in cfg.run.arms:
-        return False
-    return bool(os.environ.get("RAY_ADDRESS")) or _ray_is_up() or usable_cpus() >= 2
-
-
-def _ray_is_up() -> bool:
-    ray = sys.modules.get("ray")
-    return ray is not None and ray.is_initialized()
-
-
 class _Rows(list):
     """A Ray task's recorder: rows kept in order for the driver's recorder (a divergence keeps those before it)."""
 

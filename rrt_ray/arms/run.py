@@ -13,9 +13,9 @@ import numpy as np
 
 from rrt_ray.arms import budget
 from rrt_ray.arms.context import Context, arm_summary
-from rrt_ray.arms.protocol import learners_on_ray
 from rrt_ray.arms.registry import arm_runner
 from rrt_ray.config import Config, ConfigError
+from rrt_ray.distributed.tasks import learners_on_ray
 from rrt_ray.errors import DivergenceError
 from rrt_ray.evaluation.results import Recorder, atomic_write, clear_run, holds_run, new_run_dir, write_summary
 from rrt_ray.runs import checkpoint

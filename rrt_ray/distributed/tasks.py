@@ -5,13 +5,17 @@
         value = tasks.result(ref)          # its return value; an exception it raised is re-raised here
 Leaving the block cancels what has not finished, so a run that fails leaves no task behind. Inside a Tune
 trial the tasks land in the trial's placement group (tune.tuner.resources gives them their bundles).
+`learners_on_ray(cfg)` says whether a run's later learners go to such tasks (the same rule for the run, its
+memory estimate and its Tune bundles).
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from typing import Any, Callable
 
-from rrt_ray.distributed.ray_start import start_ray
+from rrt_ray.distributed.ray_start import start_ray, usable_cpus
 
 
 class RayTasks:
@@ -41,3 +45,17 @@ class RayTasks:
         for ref in self._pending:
             self._ray.cancel(ref, force=True)
         self._pending.clear()
+
+
+def learners_on_ray(cfg) -> bool:
+    """Whether the rrt arm trains learner.restarts' learners 2..R on Ray tasks of one CPU each while this process
+    trains the first (learner.parallel_restarts): when there are CPUs for them (2 or more here, or a Ray already
+    up: a cluster, a Tune trial whose placement group holds their bundles)."""
+    if cfg.learner.restarts < 2 or not cfg.learner.parallel_restarts or "rrt" not in cfg.run.arms:
+        return False
+    return bool(os.environ.get("RAY_ADDRESS")) or _ray_is_up() or usable_cpus() >= 2
+
+
+def _ray_is_up() -> bool:
+    ray = sys.modules.get("ray")
+    return ray is not None and ray.is_initialized()

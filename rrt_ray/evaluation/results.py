@@ -94,20 +94,65 @@ def _val(row: dict) -> float | None:
     return None if v is None or math.isnan(float(v)) else float(v)
 
 
-def improves(row: dict, best: dict | None) -> bool:
-    """The selection rule: a validation mean above the best so far (ties keep the earliest)."""
-    v = _val(row)
-    return v is not None and (best is None or v > _val(best))
+def _score(val: float, neighbours: list[float], index: int) -> tuple[float, float, int]:
+    """The selection rule as a sort key: the validation mean, then (ties: a validation ceiling such as CartPole's
+    500 holds no information) the mean of the same phase's neighbouring rows' validation means, so the middle of a
+    plateau beats its first row, which may be the top of a swing; then the earliest."""
+    return val, (sum(neighbours) / len(neighbours) if neighbours else -math.inf), -index
 
 
 def select_snapshot(rows: list[dict]) -> dict | None:
-    """The evaluation row with the highest validation mean (ties: the earliest); None without validation.
-    Context.keep holds the weights of the same row, by the same rule, as the rows come."""
-    best = None
-    for row in rows:
-        if improves(row, best):
-            best = row
+    """The evaluation row with the highest validation mean (ties: the one whose neighbours in its phase score
+    best, then the earliest); None without validation. Context.keep holds the weights of the same row, by the
+    same rule (SnapshotKeeper), as the rows come."""
+    by_phase: dict = {}
+    for i, row in enumerate(rows):
+        if _val(row) is not None:
+            by_phase.setdefault(row.get("phase"), []).append(i)
+    best, key = None, None
+    for idx in by_phase.values():
+        for k, i in enumerate(idx):
+            near = [_val(rows[j]) for j in idx[max(k - 1, 0):k] + idx[k + 1:k + 2]]
+            score = _score(_val(rows[i]), near, i)
+            if key is None or score > key:
+                best, key = rows[i], score
     return best
+
+
+class SnapshotKeeper:
+    """select_snapshot's rule over one arm:phase's rows as they come, holding the payloads (weights) of at most
+    two rows: the best settled row, and the newest row while it can still win and its next neighbour is unknown.
+    Without validation means, the latest row."""
+
+    def __init__(self, vals: list[float] | None = None, best: dict | None = None, tail: dict | None = None):
+        self.vals = list(vals or [])  # every validation mean so far, in order
+        self.best, self.tail = best, tail  # {"row", "payload", "index"}
+
+    def add(self, row: dict, payload) -> None:
+        v = _val(row)
+        if v is None:
+            self.best, self.tail = {"row": row, "payload": payload, "index": len(self.vals)}, None
+            return
+        self.vals.append(v)
+        self._settle()  # the newest row is the tail's next neighbour
+        if self.best is None or v >= _val(self.best["row"]):
+            self.tail = {"row": row, "payload": payload, "index": len(self.vals) - 1}
+
+    def _settle(self) -> None:
+        """The tail's neighbours are all in vals (its next one came, or none will): it wins or is let go."""
+        if self.tail is not None and (self.best is None or self._score(self.tail["index"]) > self._score(
+                self.best["index"])):
+            self.best = self.tail
+        self.tail = None
+
+    def _score(self, i: int) -> tuple:
+        return _score(self.vals[i], self.vals[max(i - 1, 0):i] + self.vals[i + 1:i + 2], i)
+
+    def result(self) -> tuple[dict, object] | None:
+        """(row, payload) of the row select_snapshot picks among those so far (the newest has no next neighbour)."""
+        held = SnapshotKeeper(self.vals, self.best, self.tail)
+        held._settle()
+        return None if held.best is None else (held.best["row"], held.best["payload"])
 
 
 def solve_row(rows: list[dict], threshold: float) -> dict | None:

@@ -72,7 +72,7 @@ def trial_config(params: dict[str, Any]):
 
 def trial_resources(params: dict[str, Any]):
     """resources() of the trial's own config (a swept explorer.num_actors or learner.restarts sizes its group)."""
-    from rrt_ray.arms.protocol import learners_on_ray
+    from rrt_ray.distributed.tasks import learners_on_ray
 
     cfg = trial_config(params)
     extra = cfg.learner.restarts - 1 if learners_on_ray(cfg) else 0

@@ -21,18 +21,53 @@ def row(updates, test, val, test_std=1.0):
             "eval/val_return_mean": val, "eval/paper_style_return": test}
 
 
-# test mean peaks at 200 (480); validation peaks at 300 and 400 (470, tied); validation first reaches 475 never,
+# test mean peaks at 200 (480); validation peaks at 300 and 400 (470, tied, and their neighbours tie too: 460);
+# validation first reaches 475 never,
 # 460 first at 100
-ROWS = [row(0, 20, 25), row(100, 300, 460, 9.0), row(200, 480, 450), row(300, 410, 470, 7.0), row(400, 430, 470)]
+ROWS = [row(0, 20, 25), row(100, 300, 460, 9.0), row(200, 480, 450), row(300, 410, 470, 7.0), row(400, 430, 470),
+        row(500, 400, 450)]
 
 
 def test_selected_row_is_the_best_validation_mean_earliest_tie():
     sel = select_snapshot(ROWS)
-    assert sel is ROWS[3]  # 300 and 400 tie at 470: the earliest; not 200, the best test mean
+    assert sel is ROWS[3]  # 300 and 400 tie at 470, and so do their neighbours: the earliest; not 200, the best test
     f = selection_figures(ROWS, threshold=475)
     assert (f["selected_updates"], f["selected_eval_mean"], f["selected_eval_std"]) == (300, 410.0, 7.0)
     assert f["selected_val_mean"] == 470.0
     assert f["selected_eval_mean"] != max(r["eval/return_mean"] for r in ROWS)
+
+
+def test_a_tie_goes_to_the_row_whose_neighbours_score_best_then_the_earliest():
+    # a ceiling reached four times: at 100 between 400 and 300 (a swing), at 300 beside 490, at 500 and 600
+    vals = [400, 500, 300, 500, 490, 500, 500, 480]
+    rows = [{**row(100 * i, 0, v), "phase": "fresh"} for i, v in enumerate(vals)]
+    assert select_snapshot(rows) is rows[5]  # neighbours 490, 500 (495) beat 500, 480 (490), 300, 490 and 400, 300
+    assert select_snapshot(rows[:7]) is rows[6]  # the last row's one neighbour is all it has: 500
+    # neighbours are the row's own phase's: rows of another phase between them do not count
+    mixed = [r for pair in zip(rows, [{**row(r["updates"], 0, 500), "phase": "forest"} for r in rows]) for r in pair]
+    assert select_snapshot(mixed) is mixed[1]  # forest: all 500, equal neighbours, so the earliest
+    flat = [{**row(100 * i, 0, 500), "phase": "fresh"} for i in range(4)]
+    assert select_snapshot(flat) is flat[0]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_streamed_keeper_holds_the_row_select_snapshot_picks(seed):
+    """Context's per-phase SnapshotKeeper, fed row by row (and through its checkpoint state midway), holds the
+    row select_snapshot picks."""
+    from rrt_ray.evaluation.results import SnapshotKeeper
+
+    rng = np.random.default_rng(seed)
+    rows = [{**row(10 * i, float(i), float(rng.integers(0, 4))), "phase": str(rng.choice(["a", "b"]))}
+            for i in range(int(rng.integers(1, 15)))]
+    keepers: dict = {}
+    cut = int(rng.integers(0, len(rows) + 1))
+    for i, r in enumerate(rows):
+        if i == cut:  # a checkpoint: rebuilt from its plain state
+            keepers = {k: SnapshotKeeper(kp.vals, kp.best, kp.tail) for k, kp in keepers.items()}
+        keepers.setdefault(r["phase"], SnapshotKeeper()).add(r, i)
+    best = select_snapshot(rows)
+    picked = keepers[best["phase"]].result()
+    assert picked == (best, rows.index(best))
 
 
 def test_solve_is_on_validation_and_reports_that_rows_test_mean():
@@ -56,7 +91,7 @@ def test_no_validation_no_selection():
 
 def test_arm_summary_reports_the_selected_rows_test_scores():
     s = arm_summary(ArmResult(rows=ROWS, env_steps_by_phase={"tree": 10}, updates=400), threshold=455)
-    assert (s["eval_return_mean"], s["eval_return_std"]) == (430, 1.0)  # the final snapshot, test seeds
+    assert (s["eval_return_mean"], s["eval_return_std"]) == (400, 1.0)  # the final snapshot, test seeds
     assert (s["selected_eval_mean"], s["selected_eval_std"], s["selected_updates"]) == (410.0, 7.0, 300)
     assert (s["updates_to_solve"], s["solve_test_mean"]) == (100, 300.0)
     assert not any("best" in k and k != "paper_style_best" for k in s)  # no max over test seeds as a result
