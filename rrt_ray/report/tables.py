@@ -297,7 +297,7 @@ def markdown(root: Path, table: pd.DataFrame, grouped, plots: dict, notes: list[
         "**Columns.** Every evaluation scores the greedy policy on two disjoint sets of fixed seeds, Gymnasium's "
         "standard rewards: *validation* seeds, used only to choose snapshots, and *test* seeds, the only ones "
         "reported. *selected eval return*: in each seed's run, the evaluation with the best validation mean "
-        "(ties: the earliest); its test mean, then mean ± std over seeds; *selected: median*: the median of those "
+        "(ties: the best neighbours in its phase, then the earliest); its test mean, then mean ± std over seeds; *selected: median*: the median of those "
         "test means, with how many seeds' selected snapshots reach the solved threshold. *final eval return*: each seed's last "
         "evaluation, test mean, then mean ± std over seeds. For `rrt` both are the fresh agent trained on the "
         "forest (the guide's own training shows only in the plots). *env steps*: every env step of every phase, "

@@ -5,6 +5,7 @@ the first), row for row the same."""
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import pytest
 
@@ -76,3 +77,24 @@ def test_the_later_learner_on_a_ray_task_gives_the_rows_and_policy_it_gives_inli
         assert par["arms"]["rrt"][key] == two["arms"]["rrt"][key]
     a, b = pol.load_policy(par_dir, "rrt"), pol.load_policy(two_dir, "rrt")
     assert pol.score_policy(pol.run_config(par_dir), a) == pol.score_policy(pol.run_config(two_dir), b)
+
+
+@pytest.mark.ray
+def test_a_tune_trial_gives_its_later_learner_a_bundle_and_the_same_rows(runs, ray_module, tmp_path):
+    """In a sweep the later learner's task lands in the trial's placement group (one bundle more): it neither
+    waits forever for a CPU nor changes a row."""
+    import json
+
+    from rrt_ray.tune.tuner import sweep
+
+    _, (two_dir, _) = runs
+    fixed = {k: v for k, v in TINY_RRT.items() if k not in ("run.arms", "run.progress", "learner.parallel_restarts")}
+    (tmp_path / "base.yaml").write_text("{}\n")
+    (tmp_path / "restarts.yaml").write_text(
+        f"base: {tmp_path / 'base.yaml'}\narms: [rrt]\nseeds: [0]\ngrid: {{learner.restarts: [2]}}\n"
+        f"set: {json.dumps(fixed)}\n")
+    _, grid, errors = sweep(str(tmp_path / "restarts.yaml"), out_dir=str(tmp_path / "out"))
+    assert errors == [] and len(grid) == 1
+    trial = Path(grid[0].path) / "run"
+    assert json.loads((trial / "summary.json").read_text())["arms"]["rrt"]["restarts_on_ray"]
+    assert _without_clock(_rows(trial)) == _without_clock(_rows(two_dir))
