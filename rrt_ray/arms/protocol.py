@@ -105,10 +105,10 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
     # (c) a fresh agent trained on the forest only (with eval.forest_policy, also scored acting through the forest);
     # learner.restarts > 1: more fresh agents on the same forest, the validation seeds choosing among all their rows
     env_steps = sum(phases.values())
-    later = range(1, cfg.learner.restarts)
+    later, on_ray = range(1, cfg.learner.restarts), learners_on_ray(cfg)
     if later:
-        extra["restarts_on_ray"] = learners_on_ray(cfg)
-    with (RayTasks(train_restart) if learners_on_ray(cfg) else contextlib.nullcontext()) as tasks:
+        extra["restarts_on_ray"] = on_ray
+    with (RayTasks(train_restart) if on_ray else contextlib.nullcontext()) as tasks:
         beside = [tasks.submit(cfg, forest, env_steps, r) for r in later] if tasks else []  # start before the first
         fresh = ctx.new_learner()  # the run's own learner: its counters are the summary's, as with one learner
         rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=env_steps)
