@@ -17,7 +17,8 @@
 # Two learners on the one forest (learner.restarts: 2), each its own init and minibatches, the validation seeds
 # choosing among both: on one MountainCar forest the network's training randomness alone moves the selected test
 # mean from -99 to -120, and a second draw lifted MountainCar seeds 5 and 8 from -118.6 to -102.1 and -103.9
-# (seeds 0-1 unchanged; docs/learning.md item 18). It costs a second learner.updates; the grid rule keeps one.
+# (seeds 0-1 unchanged; docs/learning.md item 18). It costs a second learner.updates, trained side by side with the
+# first on a Ray task of its own CPU (learner.parallel_restarts; item 19); the grid rule keeps one.
 # Where the observation is a grid (the MiniGrid ids), run.on_grid_observation replaces seven keys (--print-config
 # lists them; docs/learning.md items 12-15): the network sees the grid centred on the agent and turned to face one
 # way (the whole-grid planes: no MLP acts in a FourRooms layout it never saw, even from exact labels); graph targets
