@@ -20,7 +20,7 @@ import torch
 from rrt_ray.envs import get_spec, make_env
 from rrt_ray.envs.registry import q_bounds
 from rrt_ray.evaluation.evaluate import Evaluator
-from rrt_ray.evaluation.results import Recorder, SnapshotKeeper, selection_figures, solve_row
+from rrt_ray.evaluation.results import VAL_KEY, Recorder, SnapshotKeeper, selection_figures, solve_row
 from rrt_ray.learner import DQNLearner
 from rrt_ray.learner.forest_policy import ForestQ
 from rrt_ray.learner.numpy_q import NumpyQ
@@ -169,6 +169,11 @@ class Context:
             return {**held, "payload": {**held["payload"], "forest": forest}}
 
         for key, v in state.items():
+            if "vals" not in v:  # a checkpoint written before the tie rule: the one row it kept
+                val = v["row"].get(VAL_KEY)
+                v = {"vals": [] if val is None else [float(val)], "tail": None,
+                     "best": {"row": v["row"], "payload": {"weights": v["weights"], "forest": v.get("forest")},
+                              "index": 0}}
             self.kept[key] = SnapshotKeeper(v["vals"], live(v["best"]), live(v["tail"]))
 
     def take_kept(self, arm: str, phase: str) -> dict | None:

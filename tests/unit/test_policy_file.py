@@ -106,6 +106,16 @@ def test_context_keeps_the_weights_of_the_row_select_snapshot_picks():
     assert ctx.take_kept("dqn", "train") is None and "rrt:guide" in ctx.kept
 
 
+def test_a_checkpoint_from_before_the_tie_rule_still_loads_its_kept_row():
+    ctx = _context(validation=2)
+    old = {"row": {"arm": "rrt", "phase": "train", "updates": 10, "eval/val_return_mean": 7.0},
+           "weights": {"w": np.full(1, 3)}, "forest": None}
+    ctx.load_kept({"rrt:train": old})
+    ctx.keep({"arm": "rrt", "phase": "train", "updates": 20, "eval/val_return_mean": 6.0}, {"w": np.full(1, 4)})
+    kept = ctx.take_kept("rrt", "train")
+    assert kept["row"] is old["row"] and kept["weights"]["w"][0] == 3
+
+
 def test_without_validation_seeds_the_final_snapshot_is_kept():
     ctx = _context(validation=0)
     for i in range(3):
