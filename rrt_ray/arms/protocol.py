@@ -110,17 +110,20 @@ def run_rrt_paper(ctx: Context) -> ArmResult:
         extra["restarts_on_ray"] = on_ray
     with (RayTasks(train_restart) if on_ray else contextlib.nullcontext()) as tasks:
         beside = [tasks.submit(cfg, forest, env_steps, r) for r in later] if tasks else []  # start before the first
-        fresh = ctx.new_learner()  # the run's own learner: its counters are the summary's, as with one learner
-        rows = train_offline(ctx, "rrt", "fresh", fresh, forest, cfg.learner.updates, env_steps=env_steps)
+        fresh, rows = train_fresh(ctx, forest, env_steps, 0)  # the run's own learner: the summary's counters
         for r in later:
-            if tasks:
-                rows += take_restart(ctx, tasks.result(beside[r - 1]))
-            else:
-                learner = ctx.new_learner(seed=ctx.seeds.learner(r)[0])
-                rows += train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates, env_steps, restart=r)
+            rows += (take_restart(ctx, tasks.result(beside[r - 1])) if tasks
+                     else train_fresh(ctx, forest, env_steps, r)[1])
     return ArmResult(rows=rows, env_steps_by_phase=phases, updates=fresh.updates, wall_s=time.perf_counter() - t0,
                      extra={"tree": merge_stats(tree_stats), **extra, "buffer": forest,
                             "q_bound_exceeded_at": fresh.q_bound_exceeded_at})
+
+
+def train_fresh(ctx: Context, forest: Transitions, env_steps: int, restart: int) -> tuple[DQNLearner, list[dict]]:
+    """Learner `restart` of learner.restarts (0: the run's usual one), fresh, trained on the forest only."""
+    learner = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
+    return learner, train_offline(ctx, "rrt", "fresh", learner, forest, ctx.cfg.learner.updates, env_steps,
+                                  restart=restart)
 
 
 # -- learner.restarts' later learners on Ray tasks, beside the first -----------------------------------
@@ -138,8 +141,7 @@ def train_restart(cfg, forest: Transitions, env_steps: int, restart: int) -> dic
     ctx = Context(cfg, recorder=rows, progress=False)
     stopped = None
     try:
-        learner = ctx.new_learner(seed=ctx.seeds.learner(restart)[0])
-        train_offline(ctx, "rrt", "fresh", learner, forest, cfg.learner.updates, env_steps, restart=restart)
+        train_fresh(ctx, forest, env_steps, restart)
     except DivergenceError as err:  # learner.on_divergence stop: handed to the driver after its rows
         stopped = err
     return {"rows": list(rows), "kept": ctx.kept_state("rrt"), "divergences": ctx.divergences, "stopped": stopped}
